@@ -1,0 +1,33 @@
+# Both entry points bootstrap their own virtual environment in .venv.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+BIN := $(VENV)/bin
+
+.PHONY: test demo lint bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/ruff check swarmform tests bench
+	$(BIN)/mypy swarmform
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -q
+
+demo: $(STAMP)
+	$(BIN)/swarmform demo --out out/demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check swarmform tests bench
+	$(BIN)/mypy swarmform
+
+bench: $(STAMP)
+	$(BIN)/python bench/step.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""swarmform: distributed rigid-formation flight with chance-constrained collision avoidance."""
