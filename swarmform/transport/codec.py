@@ -147,6 +147,7 @@ def _to_wire(msg: Message) -> dict[str, Any]:
             "healthy": bool(msg.healthy),
             "airborne": bool(msg.airborne),
             "reference_m": [float(v) for v in msg.reference_m],
+            "eta_rate": [float(v) for v in msg.eta_rate],
             "true_position_m": (
                 None if msg.true_position_m is None else [float(v) for v in msg.true_position_m]
             ),
@@ -434,6 +435,7 @@ _SPECS: Final[dict[KeyKind, dict[str, _Field]]] = {
         "healthy": _bool,
         "airborne": _bool,
         "reference_m": _vec2,
+        "eta_rate": _vec5,
         "true_position_m": _opt_vec2,
         "projection_acted": _bool,
         "infeasible": _bool,

@@ -1,0 +1,63 @@
+"""`swarmform <command> ...`: one console script; each command lives in its own module.
+
+Modules are imported only when their command runs, so `swarmform --help` is instant and a
+command never pays for another's heavy imports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("sim_cmd", "run a scenario in the in-process simulator"),
+    "demo": ("demo", "4-drone corridor: one agent process per drone over Zenoh"),
+    "agent": ("agent", "run one drone's agent process"),
+    "launch": ("launcher", "start router, agents, monitor and operator for a config"),
+    "monitor": ("monitor", "subscribe to a swarm; write metrics, trace and plots"),
+    "router": ("router", "run a Zenoh router (Python API)"),
+    "simvehicle": ("simvehicle", "a MAVLink software vehicle (ArduPilot or PX4 flavour)"),
+    "operator": ("operator", "operator console: joystick/keyboard, live status, scripts"),
+    "experiment": ("experiment", "network-degradation sweeps"),
+    "record": ("record", "record the swarm's key space to MCAP"),
+    "replay": ("replay", "republish an MCAP recording on Zenoh"),
+    "report": ("report", "metrics, trace and figures from an MCAP recording"),
+    "compose": ("compose", "generate a docker-compose file for N agents"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: swarmform <command> [options]", "", "commands:"]
+    lines += [f"  {name:<11} {help_text}" for name, (_, help_text) in COMMANDS.items()]
+    lines += ["", "swarmform <command> --help shows a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if args else 2
+    name = args[0]
+    if name not in COMMANDS:
+        print(f"swarmform: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module_name, help_text = COMMANDS[name]
+    try:
+        module = importlib.import_module(f"swarmform.apps.{module_name}")
+    except ModuleNotFoundError as error:
+        if error.name == f"swarmform.apps.{module_name}":
+            print(f"swarmform: command {name!r} is not available in this build", file=sys.stderr)
+            return 2
+        raise
+    parser = argparse.ArgumentParser(prog=f"swarmform {name}", description=help_text)
+    module.add_arguments(parser)
+    parsed = parser.parse_args(args[1:])
+    code: int = module.run(parsed)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,47 @@
+"""`swarmform sim SCENARIO.toml --out DIR`: the in-process simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from swarmform.config import ConfigError, load_config
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario", type=Path, help="scenario TOML (e.g. configs/scenarios/corridor.toml)"
+    )
+    parser.add_argument("--out", type=Path, default=Path("out/sim"), help="output directory")
+    parser.add_argument("--seed", type=int, default=None, help="override sim.seed")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
+def run(args: argparse.Namespace) -> int:
+    from swarmform.sim import run_scenario
+
+    try:
+        config = load_config(args.scenario)
+    except ConfigError as error:
+        print(f"swarmform sim: {error}", file=sys.stderr)
+        return 2
+    result = run_scenario(config, out_dir=args.out, plots=not args.no_plots, seed=args.seed)
+    m = result.metrics
+    summary = {
+        k: m.get(k)
+        for k in (
+            "passed",
+            "collisions",
+            "min_pair_clearance_m",
+            "min_ref_bound_margin_m",
+            "max_consensus_error",
+            "final_consensus_error",
+            "sim_time_s",
+            "wall_time_s",
+        )
+    }
+    print(json.dumps(summary, indent=2))
+    print(f"outputs in {args.out}/: " + ", ".join(p.name for p in result.outputs))
+    return 0

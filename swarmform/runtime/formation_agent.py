@@ -1,0 +1,240 @@
+"""One drone's formation planner around `core.step`: neighbour bookkeeping, staleness, inputs.
+
+This is the part of an agent that has no I/O, so the in-process simulator and the
+agent process run exactly the same logic. The caller feeds it neighbour states as they
+arrive and asks for one `tick()` per control period with the current time; nothing here
+reads a clock.
+
+Neighbour data ages. For each neighbour j, with `age = now − received_at`:
+
+- fresh (`age ≤ stale_after_s`): its η_j enters the consensus sum (eq. 10) and its Σ_j the
+  chance constraints (eqs. 25–27).
+- stale (`age > stale_after_s`): it leaves the consensus sum; its chance constraints stay,
+  with Σ_j inflated by `(v_max·age)²·I`, how far it could have moved since, so stale data
+  makes the constraint stricter, never looser (ALGORITHM.md defect 5 of the reference code).
+- lost (liveliness gone, `age > lost_after_s`, or it reports itself unhealthy): it no longer
+  follows the formation, so it leaves the pair constraints and becomes an uncertain circular
+  obstacle at its last known position, enlarged by `ξ√λ_max` of its inflated covariance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from swarmform import core
+from swarmform.config.models import SwarmformConfig
+
+FloatArray = NDArray[np.float64]
+
+LOST_INFLATION_CAP_S = 5.0
+"""A lost neighbour's obstacle stops growing after this long: it is not following anyone."""
+
+
+@dataclass
+class NeighbourRecord:
+    eta: FloatArray
+    eta_rate: FloatArray
+    covariance_m2: FloatArray
+    position_m: FloatArray
+    healthy: bool
+    seq: int
+    received_at_s: float
+    sent_at_s: float
+    alive: bool = True
+
+
+@dataclass(frozen=True)
+class NeighbourView:
+    """What the agent made of one neighbour at one tick (for telemetry)."""
+
+    age_s: float
+    stale: bool
+    lost: bool
+    alive: bool
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    eta: FloatArray
+    reference_m: FloatArray
+    result: core.StepResult | None
+    neighbours: dict[str, NeighbourView]
+    moved: bool
+
+
+class FormationAgent:
+    """The formation planner of one drone (ALGORITHM.md "One control step of robot i")."""
+
+    def __init__(self, config: SwarmformConfig, agent_id: str) -> None:
+        self.config = config
+        self.agent_id = agent_id
+        self.ids = config.swarm.agent_ids
+        self.index = self.ids.index(agent_id)
+        self.n = len(self.ids)
+        self.formation = core.Formation(
+            config.base_configuration(),
+            np.array([a.radius_m for a in config.swarm.agents], dtype=np.float64),
+        )
+        c = config.controller
+        self.params = core.ControllerParams(
+            dt_s=c.dt_s,
+            consensus_gain=c.consensus_gain,
+            normalise_consensus=c.normalise_consensus,
+            v_max_m_s=c.v_max_m_s,
+            xi=c.resolved_xi,
+            clearance_m=c.clearance_m,
+            obstacle_clearance_m=c.obstacle_clearance_m,
+            rho0_m=c.rho0_m,
+            apf_gain=c.apf_gain,
+            constraint_set=c.constraint_set,
+            projection=c.projection,
+            discrepancy_margin=c.discrepancy_margin,
+        )
+        self.stale_after_s = config.runtime.stale_after_s
+        self.lost_after_s = max(config.runtime.lost_after_s, self.stale_after_s)
+        self.age_from_sent = config.runtime.neighbour_age_from == "sent"
+        self.eta: FloatArray = np.asarray(config.swarm.initial_eta, dtype=np.float64).copy()
+        self._static_obstacles = np.array(
+            [(o.x_m, o.y_m, o.radius_m) for o in config.all_obstacles()], dtype=np.float64
+        ).reshape(-1, 3)
+        self._default_cov = np.array(
+            [np.asarray(a.covariance.matrix(), dtype=np.float64) for a in config.swarm.agents]
+        )
+        self._neighbours: dict[int, NeighbourRecord] = {}
+        self._started_at_s: float | None = None
+
+    # ----------------------------------------------------------------- inputs
+    def on_neighbour_state(
+        self,
+        agent_id: str,
+        eta: FloatArray,
+        covariance_m2: FloatArray,
+        position_m: FloatArray,
+        healthy: bool,
+        seq: int,
+        received_at_s: float,
+        sent_at_s: float | None = None,
+        eta_rate: FloatArray | None = None,
+    ) -> bool:
+        """Store a neighbour's broadcast; older or repeated sequence numbers are ignored.
+
+        A lower sequence number is accepted once the stored state is stale: the neighbour's
+        process restarted and counts from the beginning again.
+        """
+        if agent_id == self.agent_id or agent_id not in self.ids:
+            return False
+        j = self.ids.index(agent_id)
+        previous = self._neighbours.get(j)
+        if (
+            previous is not None
+            and seq <= previous.seq
+            and received_at_s - previous.received_at_s <= self.stale_after_s
+        ):
+            return False
+        self._neighbours[j] = NeighbourRecord(
+            eta=np.asarray(eta, dtype=np.float64).copy(),
+            eta_rate=np.zeros(5) if eta_rate is None else np.asarray(eta_rate, dtype=np.float64),
+            covariance_m2=np.asarray(covariance_m2, dtype=np.float64).copy(),
+            position_m=np.asarray(position_m, dtype=np.float64).copy(),
+            healthy=healthy,
+            seq=seq,
+            received_at_s=received_at_s,
+            sent_at_s=received_at_s if sent_at_s is None else sent_at_s,
+        )
+        return True
+
+    def on_liveliness(self, agent_id: str, alive: bool) -> None:
+        if agent_id in self.ids and agent_id != self.agent_id:
+            record = self._neighbours.get(self.ids.index(agent_id))
+            if record is not None:
+                record.alive = alive
+
+    def set_shape(self, base_m: FloatArray) -> None:
+        """Switch to a new (centred) base configuration; every agent must do it at the same time."""
+        self.formation = core.Formation(base_m, self.formation.radii_m)
+
+    # ------------------------------------------------------------------ tick
+    def reference(self) -> FloatArray:
+        return core.vrb_position(self.eta, self.formation.base_m[self.index])
+
+    def tick(
+        self,
+        now_s: float,
+        own_covariance_m2: FloatArray,
+        eta_rate_cmd: FloatArray,
+        active: bool,
+    ) -> TickOutput:
+        """One control period: assemble `StepInput` from the neighbour table and run `core.step`."""
+        if self._started_at_s is None:
+            self._started_at_s = now_s
+        n = self.n
+        etas = np.tile(self.eta, (n, 1))
+        mask = np.zeros(n, dtype=bool)
+        covariances = self._default_cov.copy()
+        covariances[self.index] = own_covariance_m2
+        constrained = np.ones(n, dtype=bool)
+        extra_obstacles: list[tuple[float, float, float]] = []
+        views: dict[str, NeighbourView] = {}
+        v_max = self.params.v_max_m_s
+        for j in range(n):
+            if j == self.index:
+                continue
+            record = self._neighbours.get(j)
+            if record is None:
+                # Never heard from: out of consensus; its configured Σ, inflated by the time
+                # since we started, stands in (stricter, never looser).
+                age_s = now_s - self._started_at_s
+                covariances[j] = covariances[j] + (v_max * age_s) ** 2 * np.eye(2)
+                views[self.ids[j]] = NeighbourView(age_s, age_s > self.stale_after_s, False, False)
+                continue
+            since_s = record.sent_at_s if self.age_from_sent else record.received_at_s
+            age_s = max(0.0, now_s - since_s)
+            stale = age_s > self.stale_after_s
+            lost = (not record.alive) or (not record.healthy) or age_s > self.lost_after_s
+            inflation_m = v_max * (min(age_s, LOST_INFLATION_CAP_S) if stale else 0.0)
+            covariance = record.covariance_m2 + inflation_m**2 * np.eye(2)
+            covariances[j] = covariance
+            # Delay compensation: a copy sent at t_j was computed for t_j + Δt (eq. 42); bring
+            # it to now with the rate it applied, so consensus does not drag on late data.
+            lead_s = float(np.clip(age_s - self.params.dt_s, -self.params.dt_s, self.stale_after_s))
+            etas[j] = record.eta + lead_s * record.eta_rate
+            if lost:
+                constrained[j] = False
+                spread_m = self.params.xi * math.sqrt(float(np.linalg.eigvalsh(covariance)[-1]))
+                extra_obstacles.append(
+                    (
+                        float(record.position_m[0]),
+                        float(record.position_m[1]),
+                        float(self.formation.radii_m[j]) + spread_m,
+                    )
+                )
+            elif not stale:
+                mask[j] = True
+            views[self.ids[j]] = NeighbourView(age_s, stale, lost, record.alive)
+
+        if not active:
+            return TickOutput(self.eta.copy(), self.reference(), None, views, moved=False)
+
+        obstacles = self._static_obstacles
+        if extra_obstacles:
+            obstacles = np.vstack([obstacles, np.asarray(extra_obstacles, dtype=np.float64)])
+        result = core.step(
+            self.formation,
+            self.params,
+            core.StepInput(
+                index=self.index,
+                eta=self.eta,
+                neighbour_etas=etas,
+                consensus_mask=mask,
+                covariances_m2=covariances,
+                eta_rate_cmd=np.asarray(eta_rate_cmd, dtype=np.float64),
+                obstacles=obstacles,
+                # CM constraint_mask=constrained,
+            ),
+        )
+        self.eta = result.eta
+        return TickOutput(result.eta, result.reference_m, result, views, moved=True)

@@ -1,0 +1,153 @@
+"""Configuration: every invalid case gets an error that names the file and the field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from swarmform.config import ConfigError, load_config, load_config_text
+
+ROOT = Path(__file__).resolve().parents[2]
+
+MINIMAL = """
+[swarm]
+name = "t"
+shape = "grid"
+initial_eta = [0.0, 10.0, 10.0, 0.0, 0.0]
+[[swarm.agents]]
+id = "a"
+[[swarm.agents]]
+id = "b"
+[[swarm.agents]]
+id = "c"
+[[swarm.agents]]
+id = "d"
+"""
+
+
+def test_minimal_config_loads_with_defaults() -> None:
+    config = load_config_text(MINIMAL, "minimal.toml")
+    assert config.swarm.agent_ids == ("a", "b", "c", "d")
+    assert config.controller.resolved_xi == pytest.approx(2.9677, abs=1e-3)
+    base = config.base_configuration()
+    assert base.shape == (4, 2)
+    assert abs(base.mean(axis=0)).max() < 1e-12
+
+
+@pytest.mark.parametrize(
+    "path",
+    sorted([*(ROOT / "configs").glob("*.toml"), *(ROOT / "configs" / "scenarios").glob("*.toml")]),
+    ids=lambda p: str(p.relative_to(ROOT)),
+)
+def test_every_shipped_swarm_config_is_valid(path: Path) -> None:
+    config = load_config(path)
+    n = len(config.swarm.agents)
+    c = config.controller
+    effective = n / (n - 1) if c.normalise_consensus else n
+    assert c.dt_s * c.consensus_gain * effective < 2.0
+
+
+def _error(text: str) -> str:
+    with pytest.raises(ConfigError) as info:
+        load_config_text(text, "bad.toml")
+    return str(info.value)
+
+
+def test_unknown_key_is_rejected_with_file_and_field() -> None:
+    message = _error(MINIMAL + "\n[controller]\nrate_hzz = 10\n")
+    assert "bad.toml" in message and "controller.rate_hzz" in message
+
+
+def test_consensus_stability_limit() -> None:
+    message = _error(MINIMAL + "\n[controller]\nconsensus_gain = 6.0\n")
+    assert "Δt·λ·N" in message and "< 2" in message
+    # Normalising the sum by the neighbour count makes the same gain stable.
+    load_config_text(MINIMAL + "\n[controller]\nconsensus_gain = 6.0\nnormalise_consensus = true\n")
+
+
+def test_dt_must_not_exceed_one_second() -> None:
+    message = _error(MINIMAL + "\n[controller]\nrate_hz = 0.5\nconsensus_gain = 0.1\n")
+    assert "controller" in message and "≤ 1" in message
+
+
+def test_covariance_must_be_spd() -> None:
+    text = MINIMAL.replace(
+        '[[swarm.agents]]\nid = "a"',
+        '[[swarm.agents]]\nid = "a"\ncovariance = { covariance_m2 = [[0.01, 0.02], [0.02, 0.01]] }',
+    )
+    message = _error(text)
+    assert "swarm.agents.0.covariance" in message and "positive definite" in message
+
+
+def test_covariance_must_be_symmetric() -> None:
+    text = MINIMAL.replace(
+        '[[swarm.agents]]\nid = "a"',
+        '[[swarm.agents]]\nid = "a"\ncovariance = { covariance_m2 = [[0.01, 0.0], [0.001, 0.01]] }',
+    )
+    assert "symmetric" in _error(text)
+
+
+def test_ids_must_be_unique() -> None:
+    message = _error(MINIMAL.replace('id = "b"', 'id = "a"'))
+    assert "unique" in message and "'a'" in message
+
+
+def test_at_least_two_agents() -> None:
+    text = '[swarm]\nshape = "line"\n[[swarm.agents]]\nid = "solo"\n'
+    assert "at least 2 agents" in _error(text)
+
+
+def test_radius_must_be_positive() -> None:
+    message = _error(MINIMAL.replace('id = "a"', 'id = "a"\nradius_m = -0.4'))
+    assert "swarm.agents.0.radius_m" in message
+
+
+def test_obstacle_overlapping_a_start_position() -> None:
+    # Agent positions at s = 10: (±5, ±5).
+    message = _error(MINIMAL + "\n[[obstacles]]\nx_m = 5.0\ny_m = 5.2\nradius_m = 0.5\n")
+    assert "obstacles" in message and "overlaps" in message
+
+
+def test_shared_base_coordinate_is_rejected() -> None:
+    text = MINIMAL.replace('shape = "grid"', "coordinates = [[0, 0], [1, 0], [1, 0], [0, 1]]")
+    assert "share a base coordinate" in _error(text)
+
+
+def test_p_coll_and_xi_are_exclusive() -> None:
+    assert "not both" in _error(MINIMAL + "\n[controller]\np_coll = 1e-3\nxi = 3.0\n")
+
+
+def test_xi_may_be_given_directly() -> None:
+    config = load_config_text(MINIMAL + "\n[controller]\nxi = 3.0\n")
+    assert config.controller.resolved_xi == 3.0
+
+
+def test_not_toml_names_the_file() -> None:
+    assert _error("[swarm\n").startswith("bad.toml: not valid TOML")
+
+
+def test_missing_file_names_the_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"nothere\.toml: cannot read"):
+        load_config(tmp_path / "nothere.toml")
+
+
+def test_covariance_schedule_is_applied_in_order() -> None:
+    text = MINIMAL.replace(
+        'id = "a"',
+        'id = "a"\ncovariance_schedule = '
+        '[{ at_s = 5.0, sigma_m = 0.3 }, { at_s = 9.0, sigma_m = 0.2 }]',
+    )
+    agent = load_config_text(text).swarm.agent("a")
+    assert agent.covariance_at(0.0)[0][0] == pytest.approx(0.01)
+    assert agent.covariance_at(6.0)[0][0] == pytest.approx(0.09)
+    assert agent.covariance_at(10.0)[0][0] == pytest.approx(0.04)
+
+
+def test_unsorted_schedule_is_rejected() -> None:
+    text = MINIMAL.replace(
+        'id = "a"',
+        'id = "a"\ncovariance_schedule = '
+        '[{ at_s = 5.0, sigma_m = 0.3 }, { at_s = 1.0, sigma_m = 0.2 }]',
+    )
+    assert "sorted" in _error(text)

@@ -1,0 +1,100 @@
+"""FormationAgent: neighbour ageing rules around core.step (no I/O, injected time)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarmform.config import load_config_text
+from swarmform.runtime.formation_agent import FormationAgent
+
+CONFIG = """
+[swarm]
+name = "t"
+shape = "grid"
+initial_eta = [0.0, 10.0, 10.0, 0.0, 0.0]
+[[swarm.agents]]
+id = "a"
+[[swarm.agents]]
+id = "b"
+[[swarm.agents]]
+id = "c"
+[[swarm.agents]]
+id = "d"
+[runtime]
+stale_after_s = 0.5
+lost_after_s = 5.0
+"""
+
+SIGMA2 = 0.01 * np.eye(2)
+
+
+def _agent() -> FormationAgent:
+    return FormationAgent(load_config_text(CONFIG), "a")
+
+
+def _feed(agent: FormationAgent, agent_id: str, eta: list[float], t_s: float, seq: int) -> None:
+    agent.on_neighbour_state(
+        agent_id, np.array(eta), SIGMA2, np.zeros(2), True, seq, received_at_s=t_s
+    )
+
+
+def test_fresh_neighbours_pull_the_copy_towards_them() -> None:
+    agent = _agent()
+    for k, other in enumerate(("b", "c", "d")):
+        _feed(agent, other, [0.0, 10.0, 10.0, 1.0, 0.0], 0.0, k + 1)
+    out = agent.tick(0.1, SIGMA2, np.zeros(5), active=True)
+    assert out.eta[3] > 0.0  # t_x moves toward the neighbours' 1.0
+    assert not any(view.stale for view in out.neighbours.values())
+
+
+def test_stale_neighbour_leaves_the_consensus_sum() -> None:
+    agent = _agent()
+    _feed(agent, "b", [0.0, 10.0, 10.0, 5.0, 0.0], 0.0, 1)
+    out = agent.tick(1.0, SIGMA2, np.zeros(5), active=True)  # b is 1 s old > 0.5 s
+    assert out.neighbours["b"].stale
+    assert out.eta[3] == pytest.approx(0.0)
+
+
+def test_stale_data_makes_the_constraint_stricter() -> None:
+    # At s = 4.4 the adjacent pairs are just feasible with fresh Σ (bound ≈ 4.22 m);
+    # a stale neighbour's inflated covariance pushes the scale up, never down.
+    text = CONFIG.replace("[0.0, 10.0, 10.0, 0.0, 0.0]", "[0.0, 4.4, 4.4, 0.0, 0.0]")
+    fresh = FormationAgent(load_config_text(text), "a")
+    stale = FormationAgent(load_config_text(text), "a")
+    for agent, t_b in ((fresh, 0.9), (stale, 0.0)):
+        _feed(agent, "b", [0.0, 4.4, 4.4, 0.0, 0.0], t_b, 1)
+        _feed(agent, "c", [0.0, 4.4, 4.4, 0.0, 0.0], 0.9, 1)
+        _feed(agent, "d", [0.0, 4.4, 4.4, 0.0, 0.0], 0.9, 1)
+    shrink = np.array([0.0, -1.0, -1.0, 0.0, 0.0])
+    out_fresh = fresh.tick(1.0, SIGMA2, shrink, active=True)
+    out_stale = stale.tick(1.0, SIGMA2, shrink, active=True)
+    assert out_stale.neighbours["b"].stale and not out_fresh.neighbours["b"].stale
+    assert out_stale.eta[1] > out_fresh.eta[1] or out_stale.eta[2] > out_fresh.eta[2]
+
+
+def test_lost_neighbour_becomes_an_obstacle_not_a_constraint() -> None:
+    agent = _agent()
+    _feed(agent, "b", [0.0, 10.0, 10.0, 0.0, 0.0], 0.0, 1)
+    agent.on_liveliness("b", False)
+    out = agent.tick(0.2, SIGMA2, np.zeros(5), active=True)
+    assert out.neighbours["b"].lost
+    assert out.result is not None
+    pairs = {tuple(p) for p in out.result.diagnostics.pair_index.tolist()}
+    assert all(1 not in pair for pair in pairs)
+
+
+def test_old_sequence_numbers_are_ignored() -> None:
+    agent = _agent()
+    _feed(agent, "b", [0.0, 10.0, 10.0, 1.0, 0.0], 0.0, 5)
+    assert not agent.on_neighbour_state(
+        "b", np.array([0.0, 10.0, 10.0, 9.0, 0.0]), SIGMA2, np.zeros(2), True, 4, 0.1
+    )
+    assert not agent.on_neighbour_state("zz", np.zeros(5), SIGMA2, np.zeros(2), True, 9, 0.1)
+
+
+def test_inactive_agent_holds_its_copy() -> None:
+    agent = _agent()
+    out = agent.tick(0.1, SIGMA2, np.array([0.0, 0.0, 0.0, 1.0, 0.0]), active=False)
+    assert out.result is None and not out.moved
+    np.testing.assert_allclose(out.eta, [0.0, 10.0, 10.0, 0.0, 0.0])
