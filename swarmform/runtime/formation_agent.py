@@ -233,7 +233,7 @@ class FormationAgent:
                 covariances_m2=covariances,
                 eta_rate_cmd=np.asarray(eta_rate_cmd, dtype=np.float64),
                 obstacles=obstacles,
-                # CM constraint_mask=constrained,
+                constraint_mask=constrained,
             ),
         )
         self.eta = result.eta

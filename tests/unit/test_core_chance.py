@@ -1,0 +1,86 @@
+"""swarmform.core chance constraint (eqs. 11-27): xi, lambda_max, the eq. 17 bound and a
+Monte-Carlo check that a pair held on the bound by step() collides rarely enough."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarmform.core import ControllerParams, Formation, StepInput, make_shape, step, xi_from_p_coll
+from swarmform.core.chance import collision_probability_upper, lambda_max_2x2, lambda_max_scalar
+
+
+def test_xi_of_paper_probability() -> None:
+    assert xi_from_p_coll(1.5e-3) == pytest.approx(2.9677, abs=1e-3)
+    assert xi_from_p_coll(1.5e-3) == pytest.approx(2.967737925, abs=1e-8)
+    assert xi_from_p_coll(0.5) == pytest.approx(0.0, abs=1e-15)
+    # xi = 3 corresponds to 1.35e-3 (ALGORITHM defect 8)
+    assert xi_from_p_coll(1.3498980316e-3) == pytest.approx(3.0, abs=1e-8)
+    for bad in (0.0, 1.0, -0.1, 2.0):
+        with pytest.raises(ValueError):
+            xi_from_p_coll(bad)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    a=st.floats(0.0, 10.0), c=st.floats(0.0, 10.0), rho=st.floats(-1.0, 1.0)
+)
+def test_lambda_max_matches_eigvalsh(a: float, c: float, rho: float) -> None:
+    b = rho * math.sqrt(a * c)
+    ref = float(np.linalg.eigvalsh(np.array([[a, b], [b, c]])).max())
+    got = float(lambda_max_2x2(np.array([a]), np.array([b]), np.array([c]))[0])
+    assert got == pytest.approx(ref, abs=1e-12 * (1 + a + c))
+    assert lambda_max_scalar(a, b, c) == pytest.approx(ref, abs=1e-12 * (1 + a + c))
+    assert got >= 0.0
+
+
+def test_collision_bound_finite_and_limits() -> None:
+    p = collision_probability_upper(np.array([0.0, 1.0, 5.0]), np.array([0.0, 0.0, 1.0]),
+                                    np.array([1.5, 1.5, 1.5]))
+    assert np.all(np.isfinite(p))
+    assert p[0] == 1.0 and p[1] == 1.0 and p[2] == pytest.approx(0.5 * math.erfc(3.5 / 2**0.5))
+
+
+def test_monte_carlo_pair_held_on_the_bound_collides_at_most_p_coll() -> None:
+    """Two agents commanded to shrink until the chance constraint stops them; then sample
+    their positions around the planned references. Sigma's major axis is along the distance
+    vector, the case where the half-space bound (eqs. 14-18) is nearly tight."""
+    p_coll = 1.5e-3
+    xi = xi_from_p_coll(p_coll)
+    base = make_shape("line", 2)
+    radii = np.array([0.4, 0.4])
+    formation = Formation(base, radii)
+    params = ControllerParams(dt_s=0.5, consensus_gain=0.5, normalise_consensus=True,
+                              v_max_m_s=50.0, xi=xi, clearance_m=0.2, obstacle_clearance_m=0.5,
+                              rho0_m=5.0, apf_gain=0.0, constraint_set="all")
+    cov = np.array([np.diag([0.09, 0.01]), np.diag([0.05, 0.02])])
+    eta = np.array([0.0, 6.0, 6.0, 0.0, 0.0])
+    etas = np.tile(eta, (2, 1))
+    for _ in range(200):
+        new = []
+        for i in range(2):
+            res = step(formation, params, StepInput(
+                index=i, eta=etas[i], neighbour_etas=etas, consensus_mask=np.ones(2, bool),
+                covariances_m2=cov, eta_rate_cmd=np.array([0.0, -1.0, 0.0, 0.0, 0.0]),
+                obstacles=np.zeros((0, 3))))
+            new.append(res.eta)
+        etas = np.array(new)
+    diag = res.diagnostics
+    assert diag.margin_m[0] == pytest.approx(0.0, abs=1e-6)  # sits on the bound
+    assert diag.p_coll_upper[0] == pytest.approx(p_coll, rel=1e-3)
+    refs = [res.reference_m]
+    refs.insert(0, np.array(formation.base_m[0] * etas[0][1:3] + etas[0][3:5]))
+    rng = np.random.default_rng(12345)
+    n = 400_000
+    p0 = rng.multivariate_normal(refs[0], cov[0], size=n)
+    p1 = rng.multivariate_normal(refs[1], cov[1], size=n)
+    collided = np.linalg.norm(p0 - p1, axis=1) <= radii.sum() + params.clearance_m
+    rate = float(collided.mean())
+    # 4 sigma binomial tolerance on the empirical rate
+    tol = 4.0 * math.sqrt(p_coll * (1 - p_coll) / n)
+    assert rate <= p_coll + tol, (rate, p_coll, tol)
+    assert rate > 0.5 * p_coll  # the bound is nearly tight here: the test can see a shift
