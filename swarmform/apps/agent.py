@@ -249,7 +249,7 @@ class AgentProcess:
             AgentState(
                 sender_id=self.agent_id,
                 seq=self.seq,
-                sent_time_s=now_s,
+                sent_time_s=self.clock.now_s(),
                 eta=(e[0], e[1], e[2], e[3], e[4]),
                 position_m=(float(position[0]), float(position[1])),
                 covariance_m2=(

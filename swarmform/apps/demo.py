@@ -35,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
         no_plots=False,
         quiet=False,
         seed=None,
+        settle=2.0,
     )
     code = launcher.run(launch_args)
     metrics_path = args.out / "metrics.json"

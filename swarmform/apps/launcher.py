@@ -167,6 +167,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no live status table")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument(
+        "--settle",
+        type=float,
+        default=2.0,
+        help="seconds to keep recording after the operator's script ended",
+    )
+    parser.add_argument(
         "--record", type=Path, default=None, help="also record the run to FILE.mcap"
     )
 
@@ -261,6 +267,8 @@ def run(args: argparse.Namespace) -> int:
                 break
             status.render()
             stop.wait(0.5)
+        if operator is not None and operator.process.poll() is not None and not stop.is_set():
+            stop.wait(args.settle)  # let the swarm settle after the last command
         status.close()
         group.stop(monitor, timeout_s=60.0)
         if recorder is not None:

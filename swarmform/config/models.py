@@ -156,6 +156,7 @@ class ControllerConfig(_Strict):
     rho0_m: PositiveFloat = 5.0
     apf_gain: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 100.0
     constraint_set: Literal["own", "all"] = "all"
+    repulsion_set: Literal["own", "all"] = "all"
     projection: Literal["exact", "piqp"] = "exact"
     discrepancy_margin: bool = False
 

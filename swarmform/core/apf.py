@@ -59,3 +59,75 @@ def repulsion(
     else:
         gx, gy = 1.0, 0.0
     return magnitude * gx, magnitude * gy, rho
+
+
+def repulsion_all(
+    eta: FloatArray,
+    base_m: FloatArray,
+    obstacles_m: FloatArray,
+    inflation_m: FloatArray,
+    rho0_m: float,
+    gain: float,
+    participants: NDArray[np.bool_],
+) -> FloatArray:
+    """The formation-level repulsion rate: ``mean_k J_k⁺ v_rep,k`` over participating agents.
+
+    In the paper every robot adds only its own ``J_i⁺ v_rep,i`` (eq. 43) and consensus
+    averages the copies: at agreement the formation moves with the mean of the individual
+    rates, but while robots feel different repulsions their copies of η stay apart by
+    ``(J_i⁺ v_rep,i − mean)/(λN)`` — the parameter discrepancy the paper's Section VIII-A
+    names as the cause of bound violations. Every agent can evaluate every robot's
+    repulsion at its own copy of η (it knows every base point and receives every Σ_k), so
+    applying the mean directly gives each copy the rate consensus would converge to, and
+    the copies no longer drift apart. Vectorised eqs. 45–47 for all N robots; ``inflation_m``
+    (N,) is ``r_k + ε_obs + ξ√λ_max(Σ_k)``. Returns the (5,) parameter rate.
+    """
+    out = np.zeros(5)
+    if obstacles_m.shape[0] == 0 or not bool(np.any(participants)):
+        return out
+    phi, sx, sy, tx, ty = (float(v) for v in eta)
+    cos_p, sin_p = math.cos(phi), math.sin(phi)
+    cx = base_m[:, 0]
+    cy = base_m[:, 1]
+    qx = cos_p * sx * cx - sin_p * sy * cy + tx
+    qy = sin_p * sx * cx + cos_p * sy * cy + ty
+    dx = qx[:, None] - obstacles_m[None, :, 0]
+    dy = qy[:, None] - obstacles_m[None, :, 1]
+    dist = np.hypot(dx, dy)
+    rho_all = dist - obstacles_m[None, :, 2]
+    nearest = rho_all.argmin(axis=1)
+    rows = np.arange(base_m.shape[0])
+    rho = rho_all[rows, nearest] - inflation_m
+    acting = (rho < rho0_m) & participants
+    if not bool(np.any(acting)):
+        return out
+    rho_c = np.maximum(rho[acting], RHO_FLOOR_FRACTION * rho0_m)
+    magnitude = gain * (1.0 / rho_c - 1.0 / rho0_m) / (rho_c * rho_c)
+    d = dist[rows[acting], nearest[acting]]
+    safe_d = np.where(d > 0.0, d, 1.0)
+    gx = np.where(d > 0.0, dx[rows[acting], nearest[acting]] / safe_d, 1.0)
+    gy = np.where(d > 0.0, dy[rows[acting], nearest[acting]] / safe_d, 0.0)
+    vx = magnitude * gx
+    vy = magnitude * gy
+    # Eq. 8 for every acting robot: J = [M | I], M's columns d/dφ, d/ds_x, d/ds_y.
+    ax, ay = cx[acting], cy[acting]
+    j00 = -sin_p * sx * ax - cos_p * sy * ay
+    j01 = cos_p * ax
+    j02 = -sin_p * ay
+    j10 = cos_p * sx * ax - sin_p * sy * ay
+    j11 = sin_p * ax
+    j12 = cos_p * ay
+    # Eq. 9: J⁺ = Jᵀ (J Jᵀ)⁻¹, with det(J Jᵀ) ≥ 1.
+    a = j00 * j00 + j01 * j01 + j02 * j02 + 1.0
+    b = j00 * j10 + j01 * j11 + j02 * j12
+    c = j10 * j10 + j11 * j11 + j12 * j12 + 1.0
+    inv_det = 1.0 / (a * c - b * b)
+    wx = (c * vx - b * vy) * inv_det  # (J Jᵀ)⁻¹ v
+    wy = (a * vy - b * vx) * inv_det
+    count = float(np.count_nonzero(participants))
+    out[0] = float(np.sum(j00 * wx + j10 * wy)) / count
+    out[1] = float(np.sum(j01 * wx + j11 * wy)) / count
+    out[2] = float(np.sum(j02 * wx + j12 * wy)) / count
+    out[3] = float(np.sum(wx)) / count
+    out[4] = float(np.sum(wy)) / count
+    return out

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtr
 
-from swarmform.core.apf import repulsion
+from swarmform.core.apf import repulsion, repulsion_all
 from swarmform.core.chance import lambda_max_scalar
 from swarmform.core.consensus import consensus_term
 from swarmform.core.formation import Formation, PairSet
@@ -63,6 +63,7 @@ class ControllerParams:
     constraint_set: Literal["own", "all"] = "all"
     projection: Literal["exact", "piqp"] = "exact"
     discrepancy_margin: bool = False
+    repulsion_set: Literal["own", "all"] = "own"
 
     def __post_init__(self) -> None:
         checks = {
@@ -78,12 +79,22 @@ class ControllerParams:
         for message, ok in checks.items():
             if not ok:
                 raise ValueError(message)
-        values = (self.dt_s, self.consensus_gain, self.v_max_m_s, self.xi, self.clearance_m,
-                  self.obstacle_clearance_m, self.rho0_m, self.apf_gain)
+        values = (
+            self.dt_s,
+            self.consensus_gain,
+            self.v_max_m_s,
+            self.xi,
+            self.clearance_m,
+            self.obstacle_clearance_m,
+            self.rho0_m,
+            self.apf_gain,
+        )
         if not all(math.isfinite(v) for v in values):
             raise ValueError("controller parameters must be finite")
         if self.constraint_set not in ("own", "all"):
             raise ValueError(f"constraint_set must be 'own' or 'all': {self.constraint_set!r}")
+        if self.repulsion_set not in ("own", "all"):
+            raise ValueError(f"repulsion_set must be 'own' or 'all': {self.repulsion_set!r}")
         if self.projection not in ("exact", "piqp"):
             raise ValueError(f"projection must be 'exact' or 'piqp': {self.projection!r}")
 
@@ -127,8 +138,9 @@ class StepResult:
     diagnostics: StepDiagnostics
 
 
-def _pair_covariance(cov_m2: FloatArray, pairs: PairSet
-                     ) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _pair_covariance(
+    cov_m2: FloatArray, pairs: PairSet
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Eq. 12: entries (xx, xy + yx, yy) of ``Sigma_jk = Sigma_j + Sigma_k``.
 
     The off-diagonal is returned as the *sum* of both off-diagonal entries (twice the
@@ -160,8 +172,9 @@ def _discrepancy_m(formation: Formation, inp: StepInput) -> FloatArray:
     m_l[:, 1, 0] = sin_p * rows[:, 1]
     m_l[:, 1, 1] = cos_p * rows[:, 2]
     p_i, sx, sy = float(inp.eta[0]), float(inp.eta[1]), float(inp.eta[2])
-    m_i = np.array([[math.cos(p_i) * sx, -math.sin(p_i) * sy],
-                    [math.sin(p_i) * sx, math.cos(p_i) * sy]])
+    m_i = np.array(
+        [[math.cos(p_i) * sx, -math.sin(p_i) * sy], [math.sin(p_i) * sx, math.cos(p_i) * sy]]
+    )
     d_m = m_i[None, :, :] - m_l  # (L,2,2)
     d_t = inp.eta[3:5][None, :] - rows[:, 3:5]  # (L,2)
     diff = np.einsum("lab,nb->lna", d_m, formation.base_m) + d_t[:, None, :]
@@ -169,8 +182,9 @@ def _discrepancy_m(formation: Formation, inp: StepInput) -> FloatArray:
     return out
 
 
-def _linearise(sx: float, sy: float, pairs: PairSet, d_req_m: FloatArray
-               ) -> tuple[FloatArray, FloatArray]:
+def _linearise(
+    sx: float, sy: float, pairs: PairSet, d_req_m: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Tangent half-planes at the radial boundary point (linearise.py) as (P,2) unit
     normals and offsets. Fast path when no pair can have a null direction: then
     ``q = u^T Gamma u >= min(u_x^2, u_y^2) trace(Gamma) > 0`` for every pair, singular
@@ -197,8 +211,9 @@ def _linearise(sx: float, sy: float, pairs: PairSet, d_req_m: FloatArray
 SMALL_PAIRS = 10
 
 ArrayRows = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
-FloatRows = tuple[list[float], list[float], list[float], list[float], list[list[float]],
-                  list[float]]
+FloatRows = tuple[
+    list[float], list[float], list[float], list[float], list[list[float]], list[float]
+]
 
 
 def _float_path_applies(sx: float, sy: float, pairs: PairSet) -> bool:
@@ -211,8 +226,9 @@ def _float_path_applies(sx: float, sy: float, pairs: PairSet) -> bool:
     return min(sx * sx, sy * sy) / (norm_s * norm_s) > 10.0 * NULL_DIRECTION_REL
 
 
-def _constraints_arrays(cov: FloatArray, pairs: PairSet, params: ControllerParams,
-                        extra: FloatArray | None) -> ArrayRows:
+def _constraints_arrays(
+    cov: FloatArray, pairs: PairSet, params: ControllerParams, extra: FloatArray | None
+) -> ArrayRows:
     """Eqs. 12, 21, 27 over all pairs (numpy): ``(sxx, sxy + syx, syy, R, d_base, d_req)``
     with ``R = r_j + r_k + eps`` and ``d_base = R + xi sqrt(lambda_jk)``."""
     sxx, sxy2, syy = _pair_covariance(cov, pairs)
@@ -228,8 +244,14 @@ def _constraints_arrays(cov: FloatArray, pairs: PairSet, params: ControllerParam
     return sxx, sxy2, syy, collision_r, d_base, d_req
 
 
-def _constraints_floats(cov: FloatArray, pairs: PairSet, params: ControllerParams,
-                        extra: FloatArray | None, sx: float, sy: float) -> FloatRows:
+def _constraints_floats(
+    cov: FloatArray,
+    pairs: PairSet,
+    params: ControllerParams,
+    extra: FloatArray | None,
+    sx: float,
+    sy: float,
+) -> FloatRows:
     """Float version of :func:`_constraints_arrays` + :func:`_linearise` (fast case).
 
     Returns ``(sxx, sxy + syx, syy, d_base, normals [[n_x, n_y]], beta)`` (``R`` is
@@ -268,8 +290,9 @@ def _constraints_floats(cov: FloatArray, pairs: PairSet, params: ControllerParam
     return l_sxx, l_sxy, l_syy, l_d, l_n, l_b
 
 
-def _diagnostics_arrays(pairs: PairSet, rows: ArrayRows, sx_n: float, sy_n: float,
-                        cos_n: float, sin_n: float) -> tuple[FloatArray, FloatArray]:
+def _diagnostics_arrays(
+    pairs: PairSet, rows: ArrayRows, sx_n: float, sy_n: float, cos_n: float, sin_n: float
+) -> tuple[FloatArray, FloatArray]:
     """Planned distance margin and eq. 17 bound at eta_new (numpy).
 
     ``delta_jk = R(phi) diag(dc) s`` in the world frame (Sigma is in the world frame);
@@ -297,9 +320,15 @@ def _diagnostics_arrays(pairs: PairSet, rows: ArrayRows, sx_n: float, sy_n: floa
     return margin, p_upper
 
 
-def _diagnostics_floats(pairs: PairSet, rows: FloatRows, clearance_m: float, sx_n: float,
-                        sy_n: float, cos_n: float, sin_n: float
-                        ) -> tuple[FloatArray, FloatArray]:
+def _diagnostics_floats(
+    pairs: PairSet,
+    rows: FloatRows,
+    clearance_m: float,
+    sx_n: float,
+    sy_n: float,
+    cos_n: float,
+    sin_n: float,
+) -> tuple[FloatArray, FloatArray]:
     """Float version of :func:`_diagnostics_arrays` (``Phi(z) = erfc(-z/sqrt 2)/2``)."""
     l_sxx, l_sxy, l_syy, l_d, _, _ = rows
     margins: list[float] = []
@@ -328,7 +357,9 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
     1. J (eq. 8), J^+ (eq. 9) at the own copy eta_i.
     2. ``eta_dot = eta_dot_cmd + J^+ v_rep - lambda sum_j (eta_i - eta_j)`` (eq. 10/43,
        wrapped phi differences, masked rows, optional 1/|used| normalisation; v_rep from
-       eqs. 44-47 with Sigma_i).
+       eqs. 44-47 with Sigma_i). With ``repulsion_set == "all"`` the repulsion term is
+       ``mean_k J_k^+ v_rep,k`` over every robot at the own copy of eta
+       (:func:`swarmform.core.apf.repulsion_all`).
     3. Per pair of ``params.constraint_set``: ``Sigma_jk``, ``lambda_jk``, required distance
        ``r_j + r_k + eps + xi sqrt(lambda_jk)`` (eqs. 12-27), plus, if
        ``params.discrepancy_margin``, ``e_j + e_k`` with ``e_m`` the largest position
@@ -351,20 +382,51 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
     pinv = _pinv_entries(jac)
 
     # --- 2. tracking + consensus + repulsion (eqs. 10, 43-47)
-    cons, _ = consensus_term(eta, inp.neighbour_etas, inp.consensus_mask, i,
-                             params.consensus_gain, params.normalise_consensus)
+    cons, _ = consensus_term(
+        eta,
+        inp.neighbour_etas,
+        inp.consensus_mask,
+        i,
+        params.consensus_gain,
+        params.normalise_consensus,
+    )
     c00, c01, c10, c11 = cov[i].ravel().tolist()
     lam_i = lambda_max_scalar(c00, 0.5 * (c01 + c10), c11)
     cos_p, sin_p = math.cos(phi), math.sin(phi)
     qx = cos_p * sx * cx - sin_p * sy * cy + tx
     qy = sin_p * sx * cx + cos_p * sy * cy + ty
-    inflation = (float(formation.radii_m[i]) + params.obstacle_clearance_m
-                 + params.xi * math.sqrt(lam_i))
-    vrx, vry, rho = repulsion(qx, qy, inp.obstacles, inflation, params.rho0_m,
-                              params.apf_gain)
+    inflation = (
+        float(formation.radii_m[i]) + params.obstacle_clearance_m + params.xi * math.sqrt(lam_i)
+    )
+    vrx, vry, rho = repulsion(qx, qy, inp.obstacles, inflation, params.rho0_m, params.apf_gain)
     cmd = inp.eta_rate_cmd.tolist()
     cons_l = cons.tolist()
-    rate = [cmd[k] + pinv[k][0] * vrx + pinv[k][1] * vry - cons_l[k] for k in range(5)]
+    if params.repulsion_set == "all":
+        participants = (
+            np.ones(n, dtype=bool) if inp.constraint_mask is None else inp.constraint_mask.copy()
+        )
+        participants[i] = True
+        flat = cov.reshape(-1, 4)
+        lam_all = 0.5 * (flat[:, 0] + flat[:, 3]) + np.sqrt(
+            0.25 * (flat[:, 0] - flat[:, 3]) ** 2 + (0.5 * (flat[:, 1] + flat[:, 2])) ** 2
+        )
+        inflation_all = (
+            formation.radii_m
+            + params.obstacle_clearance_m
+            + params.xi * np.sqrt(np.maximum(lam_all, 0.0))
+        )
+        rep = repulsion_all(
+            eta,
+            formation.base_m,
+            inp.obstacles,
+            inflation_all,
+            params.rho0_m,
+            params.apf_gain,
+            participants,
+        ).tolist()
+        rate = [cmd[k] + rep[k] - cons_l[k] for k in range(5)]
+    else:
+        rate = [cmd[k] + pinv[k][0] * vrx + pinv[k][1] * vry - cons_l[k] for k in range(5)]
 
     # --- 3. chance constraints, linearisation, projection (eqs. 12-38)
     excluded: frozenset[int] = frozenset()
@@ -399,13 +461,15 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
     eta_new = np.array(eta_new_l)
     phi_n, sx_n, sy_n, tx_n, ty_n = eta_new_l
     cos_n, sin_n = math.cos(phi_n), math.sin(phi_n)
-    ref = np.array([cos_n * sx_n * cx - sin_n * sy_n * cy + tx_n,
-                    sin_n * sx_n * cx + cos_n * sy_n * cy + ty_n])
+    ref = np.array(
+        [cos_n * sx_n * cx - sin_n * sy_n * cy + tx_n, sin_n * sx_n * cx + cos_n * sy_n * cy + ty_n]
+    )
 
     # --- diagnostics at eta_new: planned distance, margin, eq. 17 bound
     if small:
-        margin, p_upper = _diagnostics_floats(pairs, rows_f, params.clearance_m, sx_n, sy_n,
-                                              cos_n, sin_n)
+        margin, p_upper = _diagnostics_floats(
+            pairs, rows_f, params.clearance_m, sx_n, sy_n, cos_n, sin_n
+        )
     else:
         margin, p_upper = _diagnostics_arrays(pairs, rows_a, sx_n, sy_n, cos_n, sin_n)
     if not (math.isfinite(rho) or rho == math.inf):
@@ -421,5 +485,6 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
         obstacle_clearance_m=rho,
         repulsion_m_s=np.array([vrx, vry]),
     )
-    return StepResult(eta=eta_new, eta_rate=np.array(rate), reference_m=ref,
-                      diagnostics=diagnostics)
+    return StepResult(
+        eta=eta_new, eta_rate=np.array(rate), reference_m=ref, diagnostics=diagnostics
+    )

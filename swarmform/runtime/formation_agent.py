@@ -93,6 +93,7 @@ class FormationAgent:
             constraint_set=c.constraint_set,
             projection=c.projection,
             discrepancy_margin=c.discrepancy_margin,
+            repulsion_set=c.repulsion_set,
         )
         self.stale_after_s = config.runtime.stale_after_s
         self.lost_after_s = max(config.runtime.lost_after_s, self.stale_after_s)

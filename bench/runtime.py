@@ -1,0 +1,268 @@
+"""Runtime benchmark: N real agent processes over Zenoh, through a router and as a peer mesh.
+
+For each case it starts N `swarmform agent --autostart` processes on `sim://` vehicles
+(plus a router for the router cases), lets them fly for `--duration` seconds, and reads
+back from every agent's own telemetry: ticks, missed ticks, tick-start jitter p99 and the
+state latency it measured (send → its receive callback, both on the host's monotonic
+clock); CPU % and RSS per agent from /proc. The baseline, measured in the same run: raw
+zenoh-python one-way latency between two plain processes, through a router and peer to
+peer, publishing the same payload size at the same rate.
+
+    .venv/bin/python bench/runtime.py                 # the full table (about 5 minutes)
+    .venv/bin/python bench/runtime.py --duration 10   # quicker
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+from statistics import median
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_port(port: int, timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RuntimeError(f"port {port} never opened")
+
+
+def swarm_toml(name: str, n: int, rate_hz: float) -> str:
+    agents = "\n".join(f'[[swarm.agents]]\nid = "a{i}"\n' for i in range(n))
+    return textwrap.dedent(
+        f"""
+        [swarm]
+        name = "{name}"
+        shape = "grid"
+        initial_eta = [0.0, 5.0, 5.0, 0.0, 0.0]
+        {agents}
+        [controller]
+        rate_hz = {rate_hz}
+        consensus_gain = 4.0
+        normalise_consensus = true
+        clearance_m = 1.0
+        [runtime]
+        telemetry_rate_hz = 1.0
+        """
+    )
+
+
+def proc_usage(pid: int) -> tuple[float, float]:
+    """(CPU seconds, RSS MiB) of a live process from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    cpu_s = (int(fields[11]) + int(fields[12])) / CLK_TCK
+    rss_mib = int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE / 2**20
+    return cpu_s, rss_mib
+
+
+def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dict[str, Any]:
+    sys.path.insert(0, str(ROOT))
+    from swarmform.config.network import NetworkConfig
+    from swarmform.transport.bus import Bus
+    from swarmform.transport.messages import Telemetry
+
+    name = f"bench{free_port()}"
+    tmp = Path(tempfile.mkdtemp())
+    config = tmp / "swarm.toml"
+    config.write_text(swarm_toml(name, n, rate_hz))
+    procs: list[subprocess.Popen[bytes]] = []
+    cli = [sys.executable, "-m", "swarmform.apps.cli"]
+    try:
+        if via_router:
+            port = free_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            procs.append(subprocess.Popen([*cli, "router", "--listen", endpoint],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            wait_port(port)
+            nets = [["--mode", "client", "--connect", endpoint]] * n
+            probe_net = NetworkConfig(mode="client", connect=[endpoint])
+        else:
+            ports = [free_port() for _ in range(n)]
+            eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+            # Each peer dials the previous ones; gossip completes the mesh.
+            nets = [["--mode", "peer", "--listen", eps[i]]
+                    + [x for e in eps[:i] for x in ("--connect", e)] for i in range(n)]
+            probe_net = NetworkConfig(mode="peer", connect=eps[:1])
+        agents = []
+        for i in range(n):
+            agents.append(subprocess.Popen(
+                [*cli, "agent", "--config", str(config), "--id", f"a{i}", "--autostart",
+                 "--log-level", "WARNING", *nets[i]],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs += agents
+        latest: dict[str, Telemetry] = {}
+        lock = threading.Lock()
+
+        def on_telemetry(msg: Telemetry) -> None:
+            with lock:
+                latest[msg.sender_id] = msg
+
+        with Bus(probe_net, swarm=name, node_id="bench") as bus:
+            bus.subscribe_telemetry(on_telemetry)
+            deadline = time.monotonic() + 60.0
+            while len(latest) < n and time.monotonic() < deadline:
+                time.sleep(0.1)
+            # Measure a window after start-up: counters and CPU are differenced.
+            with lock:
+                start = {k: (v.tick, v.missed_ticks) for k, v in latest.items()}
+            cpu0 = [proc_usage(p.pid)[0] for p in agents]
+            t0 = time.monotonic()
+            time.sleep(duration_s)
+            elapsed_s = time.monotonic() - t0
+            usage = [proc_usage(p.pid) for p in agents]
+            time.sleep(1.5)  # one more telemetry period
+            with lock:
+                final = dict(latest)
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    ticks = sum(final[k].tick - start.get(k, (0, 0))[0] for k in final)
+    missed = sum(final[k].missed_ticks - start.get(k, (0, 0))[1] for k in final)
+    p50 = [t.links["_state_latency"]["p50_s"] for t in final.values() if "_state_latency" in t.links]
+    p99 = [t.links["_state_latency"]["p99_s"] for t in final.values() if "_state_latency" in t.links]
+    return {
+        "n": n,
+        "rate_hz": rate_hz,
+        "transport": "router" if via_router else "peer",
+        "agents_reporting": len(final),
+        "missed_pct": 100.0 * missed / max(1, ticks + missed),
+        "jitter_p99_ms": 1e3 * max(t.tick_jitter_p99_s for t in final.values()),
+        "latency_p50_ms": 1e3 * median(p50) if p50 else float("nan"),
+        "latency_p99_ms": 1e3 * max(p99) if p99 else float("nan"),
+        "cpu_pct_per_agent": 100.0 * median(u[0] - c for u, c in zip(usage, cpu0, strict=True)) / elapsed_s,
+        "rss_mib_per_agent": median(u[1] for u in usage),
+    }
+
+
+RAW_SUB = """
+import sys, time, zenoh, json
+conf = zenoh.Config.from_json5(sys.argv[1])
+lat = []
+with zenoh.open(conf) as s:
+    def cb(sample):
+        sent = float(bytes(sample.payload.to_bytes())[:20])
+        lat.append(time.monotonic() - sent)
+    sub = s.declare_subscriber("rawbench/x", cb)
+    time.sleep(float(sys.argv[2]))
+print(json.dumps(sorted(lat)))
+"""
+
+RAW_PUB = """
+import sys, time, zenoh
+conf = zenoh.Config.from_json5(sys.argv[1])
+with zenoh.open(conf) as s:
+    pub = s.declare_publisher("rawbench/x", congestion_control=zenoh.CongestionControl.DROP,
+                              express=True)
+    time.sleep(1.0)
+    end = time.monotonic() + float(sys.argv[2])
+    period = 1.0 / float(sys.argv[3])
+    nxt = time.monotonic()
+    while time.monotonic() < end:
+        pub.put(f"{time.monotonic():20.9f}".encode() + b"x" * 330)
+        nxt += period
+        time.sleep(max(0.0, nxt - time.monotonic()))
+"""
+
+
+def raw_zenoh(via_router: bool, duration_s: float, rate_hz: float) -> dict[str, Any]:
+    """One-way latency of plain zenoh-python between two processes (same payload size)."""
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        if via_router:
+            port = free_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "swarmform.apps.cli", "router", "--listen", endpoint],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            wait_port(port)
+            sub_conf = pub_conf = {"mode": "client", "connect": {"endpoints": [endpoint]}}
+        else:
+            port = free_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            sub_conf = {"mode": "peer", "listen": {"endpoints": [endpoint]}}
+            pub_conf = {"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+                        "connect": {"endpoints": [endpoint]}}
+        off = {"scouting": {"multicast": {"enabled": False}}}
+        sub = subprocess.Popen(
+            [sys.executable, "-c", RAW_SUB, json.dumps({**sub_conf, **off}), str(duration_s + 2.5)],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        time.sleep(0.5)
+        pub = subprocess.Popen(
+            [sys.executable, "-c", RAW_PUB, json.dumps({**pub_conf, **off}), str(duration_s),
+             str(rate_hz)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        procs += [pub]
+        out, _ = sub.communicate(timeout=duration_s + 30)
+        pub.wait(10)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                p.wait(10)
+    lat = json.loads(out)
+    return {
+        "transport": "router" if via_router else "peer",
+        "samples": len(lat),
+        "latency_p50_ms": 1e3 * lat[len(lat) // 2] if lat else float("nan"),
+        "latency_p99_ms": 1e3 * lat[int(0.99 * len(lat))] if lat else float("nan"),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=30.0, help="seconds per case")
+    parser.add_argument("--sizes", default="4,16,32")
+    args = parser.parse_args()
+    os.chdir(ROOT)
+    raw = {t: raw_zenoh(t == "router", min(args.duration, 10.0), 20.0) for t in ("router", "peer")}
+    for r in raw.values():
+        print(f"raw zenoh-python {r['transport']:<6}: p50 {r['latency_p50_ms']:.2f} ms, "
+              f"p99 {r['latency_p99_ms']:.2f} ms ({r['samples']} samples)", flush=True)
+    cases = [(n, 20.0) for n in (int(s) for s in args.sizes.split(","))] + [(4, 100.0)]
+    rows = []
+    print(f"{'transport':<9}{'N':>4}{'Hz':>6}{'missed%':>9}{'jit99 ms':>10}{'lat50 ms':>10}"
+          f"{'lat99 ms':>10}{'x raw50':>8}{'CPU%/ag':>9}{'RSS MiB':>9}", flush=True)
+    for transport in ("router", "peer"):
+        for n, rate_hz in cases:
+            row = run_case(n, rate_hz, transport == "router", args.duration)
+            rows.append(row)
+            ratio = row["latency_p50_ms"] / raw[transport]["latency_p50_ms"]
+            print(f"{transport:<9}{n:>4}{rate_hz:>6.0f}{row['missed_pct']:>9.2f}"
+                  f"{row['jitter_p99_ms']:>10.2f}{row['latency_p50_ms']:>10.2f}"
+                  f"{row['latency_p99_ms']:>10.2f}{ratio:>8.2f}{row['cpu_pct_per_agent']:>9.1f}"
+                  f"{row['rss_mib_per_agent']:>9.0f}", flush=True)
+    (ROOT / "out").mkdir(exist_ok=True)
+    (ROOT / "out" / "bench_runtime.json").write_text(json.dumps({"raw": raw, "cases": rows}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
