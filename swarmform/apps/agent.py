@@ -243,7 +243,11 @@ class AgentProcess:
         true_position = getattr(self.vehicle, "true_position_m", None)
         self.seq += 1
         e = [float(v) for v in output.eta]
-        r = [float(v) for v in output.result.eta_rate] if output.result is not None else [0.0] * 5
+        r = (
+            [float(v) for v in output.result.feedforward_rate]
+            if output.result is not None
+            else [0.0] * 5
+        )
         rate5 = (r[0], r[1], r[2], r[3], r[4])
         self.bus.publish(
             AgentState(

@@ -15,7 +15,7 @@ the new scale ``s + dt beta (proj - s)`` is a convex combination of the two beca
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -136,6 +136,11 @@ class StepResult:
     eta_rate: FloatArray
     reference_m: FloatArray  # (2,) eq. 41 at eta_new
     diagnostics: StepDiagnostics
+    # (5,) the rate without the consensus term: operator command + repulsion, scaled by the
+    # speed factor, with the projected scale rate when the projection acted. Neighbours
+    # extrapolate a late copy of eta with it; extrapolating with the full rate would feed
+    # the consensus term back through the delay and sustain oscillations.
+    feedforward_rate: FloatArray = field(default_factory=lambda: np.zeros(5))
 
 
 def _pair_covariance(
@@ -424,9 +429,10 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
             params.apf_gain,
             participants,
         ).tolist()
-        rate = [cmd[k] + rep[k] - cons_l[k] for k in range(5)]
+        feedforward = [cmd[k] + rep[k] for k in range(5)]
     else:
-        rate = [cmd[k] + pinv[k][0] * vrx + pinv[k][1] * vry - cons_l[k] for k in range(5)]
+        feedforward = [cmd[k] + pinv[k][0] * vrx + pinv[k][1] * vry for k in range(5)]
+    rate = [feedforward[k] - cons_l[k] for k in range(5)]
 
     # --- 3. chance constraints, linearisation, projection (eqs. 12-38)
     excluded: frozenset[int] = frozenset()
@@ -457,6 +463,9 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
     b = speed_factor(jac, (rate[0], rate[1], rate[2], rate[3], rate[4]), params.v_max_m_s)
     dt = params.dt_s
     rate = [v * b for v in rate]
+    if proj.acted:
+        feedforward[1], feedforward[2] = px - sx, py - sy
+    feedforward = [v * b if math.isfinite(v) else 0.0 for v in feedforward]
     eta_new_l = [eta_k + dt * r_k for eta_k, r_k in zip(eta.tolist(), rate, strict=True)]
     eta_new = np.array(eta_new_l)
     phi_n, sx_n, sy_n, tx_n, ty_n = eta_new_l
@@ -486,5 +495,9 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
         repulsion_m_s=np.array([vrx, vry]),
     )
     return StepResult(
-        eta=eta_new, eta_rate=np.array(rate), reference_m=ref, diagnostics=diagnostics
+        eta=eta_new,
+        eta_rate=np.array(rate),
+        reference_m=ref,
+        diagnostics=diagnostics,
+        feedforward_rate=np.array(feedforward),
     )

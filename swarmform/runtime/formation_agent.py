@@ -200,7 +200,8 @@ class FormationAgent:
             covariance = record.covariance_m2 + inflation_m**2 * np.eye(2)
             covariances[j] = covariance
             # Delay compensation: a copy sent at t_j was computed for t_j + Δt (eq. 42); bring
-            # it to now with the rate it applied, so consensus does not drag on late data.
+            # it to now with its feed-forward rate (command + repulsion, no consensus term),
+            # so consensus neither drags on late data nor oscillates through the delay.
             lead_s = float(np.clip(age_s - self.params.dt_s, -self.params.dt_s, self.stale_after_s))
             etas[j] = record.eta + lead_s * record.eta_rate
             if lost:

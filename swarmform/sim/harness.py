@@ -173,7 +173,7 @@ def run_scenario(
                     estimate.position_m,
                     estimate.covariance_m2,
                     estimate.healthy,
-                    out.result.eta_rate if out.result is not None else np.zeros(5),
+                    out.result.feedforward_rate if out.result is not None else np.zeros(5),
                 ),
                 t_s,
             )

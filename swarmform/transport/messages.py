@@ -38,8 +38,9 @@ class AgentState:
     ``eta`` = (phi_rad, s_x, s_y, t_x_m, t_y_m); ``position_m`` the estimate mean (ENU, swarm
     frame); ``covariance_m2`` = (xx, xy, yy) of the 2x2 position covariance Σ (symmetric, so
     three numbers), used by the neighbours' chance constraints. ``reference_m`` is the
-    position reference just sent to the vehicle (eq. 41); ``eta_rate`` the rate η̇ it applied
-    (receivers extrapolate η by it over the message's age); ``true_position_m`` is the ground
+    position reference just sent to the vehicle (eq. 41); ``eta_rate`` its feed-forward rate
+    (operator command + repulsion, without the consensus term; receivers extrapolate η by it
+    over the message's age); ``true_position_m`` is the ground
     truth, known only to simulated vehicles (None otherwise), so monitors can count real
     collisions; ``projection_acted`` / ``infeasible`` are the step's diagnostics.
     """

@@ -55,13 +55,24 @@ def test_four_agent_processes_fly_the_corridor_like_the_simulator(tmp_path: Path
 
 def test_lossy_delayed_links_still_converge_without_collisions(tmp_path: Path) -> None:
     config_path = swarm_config(tmp_path, f"lossy{free_port()}")
+    config = config_path.read_text(encoding="utf-8")
+    script_start = config.index("[[scenario.step]]")
+    # Translate, shrink, then hold still: the copies of η must agree again once it stops.
+    config_path.write_text(
+        config[:script_start].replace("duration_s = 26.0", "duration_s = 16.0")
+        + '[[scenario.step]]\nat_s = 0.0\ncommand = "activate"\n'
+        + "[[scenario.step]]\nat_s = 0.5\nrate = { t_y = 1.0 }\n"
+        + "[[scenario.step]]\nat_s = 5.0\nrate = { s_x = -1.0, t_x = 0.5 }\n"
+        + "[[scenario.step]]\nat_s = 8.0\nrate = { phi = 0.0 }\n",
+        encoding="utf-8",
+    )
     out = tmp_path / "run"
     result = launch(config_path, out, "--netem", "loss 20% delay 100ms 20ms")
     assert result.returncode == 0, result.stderr[-3000:]
     live = metrics(out)
     assert live["collisions"] == 0
-    assert live["passed"]
-    assert live["final_consensus_error"] < 0.05
+    assert live["max_consensus_error"] > 0.01  # the links really disturbed the copies …
+    assert live["final_consensus_error"] < 0.02  # … and they converged again
     # The emulation really acted: about a fifth of the state messages were dropped.
     dropped, delivered = live["messages_dropped"], live["messages_delivered"]
     assert 0.1 < dropped / (dropped + delivered) < 0.3
