@@ -43,6 +43,7 @@ from swarmform.transport.messages import (
 )
 from swarmform.vehicles import VehicleContext, open_vehicle
 from swarmform.vehicles.base import Vehicle, VehicleEstimate
+from swarmform.vehicles.sim import SimVehicle
 
 LOG = logging.getLogger("swarmform.agent")
 SHAPES = ("grid", "line", "circle", "triangle")
@@ -95,7 +96,7 @@ class AgentProcess:
         self._last_output: TickOutput | None = None
         self._last_estimate: VehicleEstimate | None = None
         self._operator_failsafe = False
-        self._airborne_required = not vehicle_is_sim(config.swarm.agent(agent_id).vehicle)
+        self._airborne_required = not isinstance(vehicle, SimVehicle)
         self._next_telemetry_s = 0.0
         self._latency_window: list[float] = []
         self._commanded_shape = self.commands.shape(clock.now_s())
@@ -370,8 +371,13 @@ def vehicle_is_sim(url: str) -> bool:
     return url.startswith("sim://")
 
 
-def make_vehicle(config: SwarmformConfig, agent_id: str, clock: Clock, seed: int) -> Vehicle:
+def make_vehicle(
+    config: SwarmformConfig, agent_id: str, clock: Clock, seed: int, url: str | None = None
+) -> Vehicle:
+    """Open the agent's vehicle: its configured URL, or `url` (the launcher's override)."""
     agent = config.swarm.agent(agent_id)
+    if url is not None:
+        agent = agent.model_copy(update={"vehicle": url})
     index = config.swarm.agent_ids.index(agent_id)
     start = core.vrb_positions(
         np.asarray(config.swarm.initial_eta, dtype=np.float64), config.base_configuration()
@@ -403,6 +409,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, required=True, help="swarm or scenario TOML")
     parser.add_argument("--id", required=True, dest="agent_id", help="this drone's id")
     parser.add_argument("--autostart", action="store_true", help="fly without waiting for activate")
+    parser.add_argument(
+        "--vehicle", default=None, help="vehicle URL, overriding the config (sim://, udpout:…)"
+    )
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     parser.add_argument("--listen", action="append", default=None, help="Zenoh listen endpoint")
     parser.add_argument("--connect", action="append", default=None, help="Zenoh connect endpoint")
@@ -464,7 +473,12 @@ def run(args: argparse.Namespace) -> int:
         link_emulation=link_hook,
         clock=clock if link_hook is not None else None,
     )
-    vehicle = make_vehicle(config, args.agent_id, clock, seed)
+    try:
+        vehicle = make_vehicle(config, args.agent_id, clock, seed, args.vehicle)
+    except ValueError as error:
+        print(f"swarmform agent: vehicle: {error}", file=sys.stderr)
+        bus.close()
+        return 2
     agent = AgentProcess(
         config, args.agent_id, bus, vehicle, clock, args.autostart, netem, int(time.time() * 1000)
     )

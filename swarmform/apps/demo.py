@@ -31,6 +31,7 @@ def run(args: argparse.Namespace) -> int:
         router_port=None,
         router=None,
         no_operator=False,
+        simvehicles=None,
         autostart=False,
         no_plots=False,
         quiet=False,

@@ -59,6 +59,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--offboard-loss-action", choices=("hold", "land"), default="hold")
     parser.add_argument("--disarm-delay-s", type=float, default=10.0)
     parser.add_argument("--noise-m", type=float, default=0.02)
+    parser.add_argument(
+        "--gps-h-acc-m", type=float, default=0.5, help="accuracy reported in GPS_RAW_INT h_acc"
+    )
+    parser.add_argument(
+        "--odometry-sigma-m", type=float, default=0.1, help="σ reported in ODOMETRY (PX4)"
+    )
     parser.add_argument("--signing-key", default=None, help="64 hex chars or a passphrase")
     parser.add_argument("--seed", type=int, default=0)
 
@@ -85,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
         offboard_loss_action=args.offboard_loss_action,
         disarm_delay_s=args.disarm_delay_s,
         noise_m=args.noise_m,
+        gps_h_acc_m=args.gps_h_acc_m,
+        odometry_sigma_m=args.odometry_sigma_m,
         telemetry_rate_hz=args.rate_hz,
         seed=args.seed,
     )

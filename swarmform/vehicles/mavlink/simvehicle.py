@@ -17,7 +17,8 @@ What it mimics (and refuses like the real ones):
 * SET_POSITION_TARGET_LOCAL_NED drives a velocity-limited first-order model (GUIDED/OFFBOARD only);
   POSITION_TARGET_LOCAL_NED echoes the last setpoint's time_boot_ms (for latency benches).
 * Estimate noise: Gaussian `noise_m` on the reported position (seeded). Reported accuracies:
-  GPS_RAW_INT h_acc = 500 mm, eph = 80; PX4 also sends ODOMETRY with pose variance 0.1² m².
+  GPS_RAW_INT h_acc = `gps_h_acc_m` (default 500 mm), eph = 80; PX4 also sends ODOMETRY with
+  pose variance `odometry_sigma_m`² (default 0.1² m²).
 """
 
 from __future__ import annotations
@@ -84,6 +85,8 @@ class SimVehicleParams:
     offboard_loss_action: Literal["hold", "land"] = "hold"
     disarm_delay_s: float = 10.0
     noise_m: float = 0.02
+    gps_h_acc_m: float = 0.5
+    odometry_sigma_m: float = 0.1
     telemetry_rate_hz: float = 50.0
     seed: int = 0
 
@@ -370,7 +373,7 @@ class SimVehicle:
                     0,
                     10 if fix else 0,
                     0,
-                    500 if fix else 0,
+                    round(1000.0 * self.p.gps_h_acc_m) if fix else 0,
                     800,
                     0,
                     0,
@@ -398,7 +401,8 @@ class SimVehicle:
                 out.append(m.MAVLink_local_position_ned_message(boot_ms, x, y, z, vx, vy, vz))
                 if self.px4:
                     cov = [NAN] * 21
-                    cov[0], cov[1], cov[6] = 0.01, 0.0, 0.01
+                    variance_m2 = self.p.odometry_sigma_m**2
+                    cov[0], cov[1], cov[6] = variance_m2, 0.0, variance_m2
                     out.append(
                         m.MAVLink_odometry_message(
                             int(now_s * 1e6),
