@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import math
 import os
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -44,6 +44,13 @@ def _die_with_parent() -> None:
 
 def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         port: int = sock.getsockname()[1]
         return port
@@ -121,27 +128,6 @@ def swarmform_argv(command: str, *args: str) -> list[str]:
     return [sys.executable, "-m", "swarmform.apps.cli", command, *args]
 
 
-def script_from_scenario(config: SwarmformConfig, directory: Path) -> Path | None:
-    """The scenario's operator steps as a `[[step]]` script for the headless operator."""
-    if config.scenario is None or not config.scenario.step:
-        return None
-    lines = []
-    for step in config.scenario.step:
-        lines.append("[[step]]")
-        lines.append(f"at_s = {step.at_s!r}")
-        if step.command is not None:
-            lines.append(f'command = "{step.command}"')
-        if step.shape is not None:
-            lines.append(f'shape = "{step.shape}"')
-        if step.rate is not None:
-            fields = ", ".join(f"{k} = {v!r}" for k, v in step.rate.model_dump().items() if v)
-            lines.append(f"rate = {{ {fields} }}")
-        lines.append("")
-    path = directory / "scenario_script.toml"
-    path.write_text("\n".join(lines), encoding="utf-8")
-    return path
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", type=Path, help="swarm or scenario TOML")
     parser.add_argument("--netem", default=None, help="netem spec or profile TOML for every agent")
@@ -161,6 +147,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--no-operator", action="store_true", help="do not start the scripted operator"
+    )
+    parser.add_argument(
+        "--simvehicles",
+        choices=["ardupilot", "px4"],
+        default=None,
+        help="start one MAVLink simvehicle per drone and fly it over MAVLink (UDP, loopback)",
     )
     parser.add_argument("--autostart", action="store_true", help="agents fly without activate")
     parser.add_argument("--no-plots", action="store_true")
@@ -230,8 +222,32 @@ def run(args: argparse.Namespace) -> int:
         if args.record is not None:
             record_args = ["--config", config_path, "--out", str(args.record), *net_args]
             recorder = group.start("recorder", swarmform_argv("record", *record_args))
-        for agent_id in config.swarm.agent_ids:
+        for k, agent_id in enumerate(config.swarm.agent_ids):
             extra = ["--autostart"] if args.autostart else []
+            if args.simvehicles is not None:
+                udp_port = free_udp_port()
+                cov = config.swarm.agent(agent_id).covariance.matrix()
+                sigma_m = math.sqrt(max(cov[0][0], cov[1][1]))
+                group.start(
+                    f"{agent_id}-vehicle",
+                    swarmform_argv(
+                        "simvehicle",
+                        "--autopilot",
+                        args.simvehicles,
+                        "--listen",
+                        f"udpin:127.0.0.1:{udp_port}",
+                        "--sysid",
+                        str(k + 1),
+                        "--seed",
+                        str(k),
+                        # The simulated estimator reports the accuracy the config describes.
+                        "--gps-h-acc-m",
+                        repr(sigma_m),
+                        "--odometry-sigma-m",
+                        repr(sigma_m),
+                    ),
+                )
+                extra += ["--vehicle", f"udpout:127.0.0.1:{udp_port}"]
             if args.netem:
                 extra += ["--netem", args.netem, "--netem-t0", repr(netem_t0_s)]
             if args.seed is not None:
@@ -247,11 +263,10 @@ def run(args: argparse.Namespace) -> int:
         if not status.wait_all_alive(20.0, stop):
             print("swarmform launch: not every agent came alive within 20 s", file=sys.stderr)
         operator: Child | None = None
-        script = (
-            None if args.no_operator else script_from_scenario(config, Path(tempfile.mkdtemp()))
-        )
-        if script is not None:
-            operator_args = ["--config", config_path, "--headless", "--script", str(script)]
+        has_script = config.scenario is not None and bool(config.scenario.step)
+        if has_script and not args.no_operator:
+            # The headless operator plays the config's [[scenario.step]] list itself.
+            operator_args = ["--config", config_path, "--headless"]
             if duration_s is not None:
                 operator_args += ["--duration", str(duration_s)]
             operator = group.start(
@@ -263,7 +278,10 @@ def run(args: argparse.Namespace) -> int:
                 break
             if operator is not None and operator.process.poll() is not None:
                 break
-            if duration_s is not None and time.monotonic() - start_s >= duration_s + 1.0:
+            # With an operator the run ends when its script does (it keeps its own time);
+            # the margin only catches an operator that hangs.
+            margin_s = 20.0 if operator is not None else 0.0
+            if duration_s is not None and time.monotonic() - start_s >= duration_s + margin_s:
                 break
             status.render()
             stop.wait(0.5)

@@ -33,6 +33,8 @@ from swarmform.runtime.clock import Clock, WallClock
 from swarmform.transport.messages import AgentState, Telemetry
 
 LOG = logging.getLogger("swarmform.monitor")
+MAX_LEAD_S = 0.5
+"""States older than this are not extrapolated further (the agent would call them stale)."""
 
 
 @dataclass
@@ -89,7 +91,15 @@ class SwarmObserver:
                 record.alive = alive
 
     def sample(self, now_s: float) -> bool:
-        """Append one frame from every agent's latest state; False until all have spoken."""
+        """Append one frame from every agent's latest state; False until all have spoken.
+
+        Agents publish at their own phase within a tick, so the latest states are up to a
+        period (plus the link delay) apart in time. Each is brought to `now_s` with its
+        feed-forward rate (the same extrapolation the agents use for each other), so that a
+        formation moving in agreement shows no spurious consensus error: η by `ff·lead`,
+        positions by the translation part `ff_t·lead` (rotation and scale rates move
+        positions too, but far less than translation at these leads).
+        """
         with self._lock:
             states = [self.records[i].state for i in self.ids]
         if any(s is None for s in states):
@@ -97,13 +107,17 @@ class SwarmObserver:
         ready = [s for s in states if s is not None]
         if self._first_sample_s is None:
             self._first_sample_s = now_s
+        leads_s = np.array([min(max(now_s - s.sent_time_s, 0.0), MAX_LEAD_S) for s in ready])
+        rates = np.array([s.eta_rate for s in ready])
+        shift_m = rates[:, 3:5] * leads_s[:, None]
         nan2 = (float("nan"), float("nan"))
         self.trace.append(
             now_s - self._first_sample_s,
-            np.array([s.eta for s in ready]),
-            np.array([s.true_position_m if s.true_position_m is not None else nan2 for s in ready]),
-            np.array([s.position_m for s in ready]),
-            np.array([s.reference_m for s in ready]),
+            np.array([s.eta for s in ready]) + rates * leads_s[:, None],
+            np.array([s.true_position_m if s.true_position_m is not None else nan2 for s in ready])
+            + shift_m,
+            np.array([s.position_m for s in ready]) + shift_m,
+            np.array([s.reference_m for s in ready]) + shift_m,
             np.array([s.covariance_matrix_m2 for s in ready]),
             np.array([s.projection_acted for s in ready]),
             np.array([s.infeasible for s in ready]),

@@ -34,7 +34,14 @@ from swarmform.console.devices import (
 )
 from swarmform.console.events import InputDevice
 from swarmform.console.mapping import InputMapper, ProfileError, load_profile
-from swarmform.console.script import Recorder, ScriptError, ScriptPlayer, ScriptStep, load_script
+from swarmform.console.script import (
+    Recorder,
+    ScriptError,
+    ScriptPlayer,
+    ScriptStep,
+    load_script,
+    steps_from_config,
+)
 from swarmform.console.session import OperatorSession, run_loop
 from swarmform.console.status import SwarmStatus
 from swarmform.runtime.clock import WallClock
@@ -80,15 +87,7 @@ def settings_from_args(args: argparse.Namespace) -> OperatorSettings:
         initial_shape = cfg.swarm.shape
         if cfg.scenario is not None:
             duration_s = cfg.scenario.duration_s
-            steps = tuple(
-                ScriptStep(
-                    at_s=s.at_s,
-                    command=s.command,
-                    shape=s.shape,
-                    rate=None if s.rate is None else _array(s.rate.as_tuple()),
-                )
-                for s in cfg.scenario.step
-            )
+            steps = tuple(steps_from_config(cfg.scenario.step))
     if args.swarm is not None:
         swarm_name = args.swarm
     net_update: dict[str, object] = {}

@@ -227,19 +227,36 @@ class RateSetting(_Strict):
 
 
 class ScriptStep(_Strict):
-    """One line of an operator script: at `at_s`, send `command` and/or start holding `rate`."""
+    """One line of an operator script: at `at_s`, send `command` and/or start holding `rate`.
+
+    The one schema for scripts everywhere: `[[scenario.step]]` in a config, `[[step]]` in an
+    operator script file, the console's recordings. `deadman = false` with a rate means the
+    operator let go of the enable button (agents then apply zero).
+    """
 
     at_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-    command: Literal["activate", "takeoff", "land", "hold", "resume", "shape", "estop"] | None = (
-        None
-    )
+    command: (
+        Literal[
+            "activate",
+            "takeoff",
+            "land",
+            "hold",
+            "resume",
+            "shape",
+            "estop",
+            "next_shape",
+            "previous_shape",
+        ]
+        | None
+    ) = None
     shape: Literal["grid", "line", "circle", "triangle"] | None = None
     rate: RateSetting | None = None
+    deadman: bool = True
 
     @model_validator(mode="after")
     def _check(self) -> ScriptStep:
         if self.command is None and self.rate is None:
-            raise ValueError("a script step needs a command or a rate")
+            raise ValueError("a script step needs a command, a rate, or both")
         if (self.command == "shape") != (self.shape is not None):
             raise ValueError("command = 'shape' goes with shape = NAME, and only then")
         return self

@@ -31,14 +31,16 @@ import csv
 import io
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, ValidationError
 
+from swarmform.config.models import ScriptStep as ConfigScriptStep
 from swarmform.console.mapping import PARAMETERS
 from swarmform.transport.messages import MODE_COMMANDS
 
@@ -51,41 +53,8 @@ class ScriptError(ValueError):
     """A script file is invalid; the message names the file, step and field."""
 
 
-class RateModel(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    phi: float = 0.0
-    s_x: float = 0.0
-    s_y: float = 0.0
-    t_x: float = 0.0
-    t_y: float = 0.0
-
-    def array(self) -> FloatArray:
-        return np.array([self.phi, self.s_x, self.s_y, self.t_x, self.t_y], dtype=np.float64)
-
-
-class StepModel(BaseModel):
-    """One scripted step (validated)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    at_s: float = Field(ge=0.0)
-    command: str | None = None
-    shape: str | None = None
-    rate: RateModel | None = None
-    deadman: bool = True
-
-    @model_validator(mode="after")
-    def _check(self) -> StepModel:
-        if not math.isfinite(self.at_s):
-            raise ValueError("at_s must be finite")
-        if self.command is not None and self.command not in SCRIPT_COMMANDS:
-            raise ValueError(f"unknown command {self.command!r}; one of {list(SCRIPT_COMMANDS)}")
-        if self.command == "shape" and not self.shape:
-            raise ValueError("command 'shape' needs shape = NAME")
-        if self.command is None and self.rate is None:
-            raise ValueError("a step needs a command, a rate, or both")
-        if self.rate is not None and not np.all(np.isfinite(self.rate.array())):
-            raise ValueError("rates must be finite")
-        return self
+StepModel = ConfigScriptStep
+"""One scripted step as validated: the same schema as a config's `[[scenario.step]]`."""
 
 
 class ScriptModel(BaseModel):
@@ -125,9 +94,14 @@ def _from_model(m: StepModel) -> ScriptStep:
         at_s=m.at_s,
         command=m.command,
         shape=m.shape,
-        rate=None if m.rate is None else m.rate.array(),
+        rate=None if m.rate is None else np.array(m.rate.as_tuple(), dtype=np.float64),
         deadman=m.deadman,
     )
+
+
+def steps_from_config(steps: Sequence[ConfigScriptStep]) -> list[ScriptStep]:
+    """A config's `[[scenario.step]]` list, ready to play."""
+    return [_from_model(step) for step in steps]
 
 
 def _validation_message(where: str, exc: ValidationError) -> str:

@@ -24,11 +24,12 @@ from numpy.typing import NDArray
 
 from swarmform import core
 from swarmform.config import SwarmformConfig, load_config
+from swarmform.console.commands import ShapeCycle
+from swarmform.console.script import ScriptPlayer, steps_from_config
 from swarmform.io.metrics import compute_metrics
 from swarmform.io.trace import Trace
 from swarmform.runtime.clock import ManualClock
 from swarmform.runtime.formation_agent import FormationAgent
-from swarmform.runtime.script import ScriptCursor
 from swarmform.vehicles.sim import SimVehicle
 
 FloatArray = NDArray[np.float64]
@@ -120,7 +121,13 @@ def run_scenario(
         for i in range(n)
     ]
     scenario = config.scenario
-    cursor = ScriptCursor(scenario.step if scenario is not None else ())
+    player = ScriptPlayer(steps_from_config(scenario.step if scenario is not None else ()), 0.0)
+    shapes = ShapeCycle(
+        config.operator.shapes,
+        config.swarm.shape
+        if config.swarm.shape in config.operator.shapes
+        else config.operator.shapes[0],
+    )
     active = config.runtime.autostart
     duration_s = scenario.duration_s if scenario is not None else 60.0
     dt_s = config.controller.dt_s
@@ -130,13 +137,18 @@ def run_scenario(
     for k in range(steps + 1):
         t_s = k * dt_s
         clock.sleep_until(t_s)
-        for command in cursor.advance(t_s):
-            if command.command in ("activate", "resume", "takeoff"):
+        for command in player.advance(t_s):
+            name = command.command
+            if name in ("activate", "resume", "takeoff"):
                 active = True
-            elif command.command in ("hold", "land", "estop"):
+            elif name in ("hold", "land", "estop"):
                 active = False
-            elif command.command == "shape" and command.shape is not None:
-                base = core.make_shape(command.shape, n, config.swarm.spacing_m)
+            elif name in ("shape", "next_shape", "previous_shape"):
+                if name == "shape" and command.shape is not None:
+                    shape = shapes.set(command.shape)
+                else:
+                    shape = shapes.step(1 if name == "next_shape" else -1)
+                base = core.make_shape(shape, n, config.swarm.spacing_m)  # type: ignore[arg-type]
                 for agent in agents:
                     agent.set_shape(base)
         estimates = []
@@ -156,7 +168,7 @@ def run_scenario(
                     sent_at_s=sample.sent_time_s,
                     eta_rate=sample.eta_rate,
                 )
-        rate = cursor.rate if active else np.zeros(5)
+        rate = player.rate if active and player.deadman else np.zeros(5)
         outputs = []
         for agent, vehicle, estimate in zip(agents, vehicles, estimates, strict=True):
             out = agent.tick(t_s, estimate.covariance_m2, rate, active)
