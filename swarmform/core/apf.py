@@ -79,7 +79,7 @@ def repulsion_all(
     names as the cause of bound violations. Every agent can evaluate every robot's
     repulsion at its own copy of η (it knows every base point and receives every Σ_k), so
     applying the mean directly gives each copy the rate consensus would converge to, and
-    the copies no longer drift apart. Vectorised eqs. 45–47 for all N robots; ``inflation_m``
+    the copies no longer drift apart. Eqs. 45–47 for all N robots; ``inflation_m``
     (N,) is ``r_k + ε_obs + ξ√λ_max(Σ_k)``. Returns the (5,) parameter rate.
     """
     out = np.zeros(5)
@@ -98,9 +98,46 @@ def repulsion_all(
     nearest = rho_all.argmin(axis=1)
     rows = np.arange(base_m.shape[0])
     rho = rho_all[rows, nearest] - inflation_m
-    acting = (rho < rho0_m) & participants
-    if not bool(np.any(acting)):
+    acting = np.flatnonzero((rho < rho0_m) & participants)
+    if acting.shape[0] == 0:
         return out
+    floor_m = RHO_FLOOR_FRACTION * rho0_m
+    total = [0.0, 0.0, 0.0, 0.0, 0.0]
+    # Few robots act at once: plain floats beat numpy's per-call overhead here.
+    for rho_k, d, gx_raw, gy_raw, ax, ay in zip(
+        rho[acting].tolist(),
+        dist[acting, nearest[acting]].tolist(),
+        dx[acting, nearest[acting]].tolist(),
+        dy[acting, nearest[acting]].tolist(),
+        cx[acting].tolist(),
+        cy[acting].tolist(),
+        strict=True,
+    ):
+        rho_c = max(rho_k, floor_m)
+        magnitude = gain * (1.0 / rho_c - 1.0 / rho0_m) / (rho_c * rho_c)
+        gx, gy = (gx_raw / d, gy_raw / d) if d > 0.0 else (1.0, 0.0)
+        vx, vy = magnitude * gx, magnitude * gy
+        # Eq. 8: J = [M | I], M's columns d/dφ, d/ds_x, d/ds_y; eq. 9: J⁺ = Jᵀ (J Jᵀ)⁻¹.
+        j00 = -sin_p * sx * ax - cos_p * sy * ay
+        j01 = cos_p * ax
+        j02 = -sin_p * ay
+        j10 = cos_p * sx * ax - sin_p * sy * ay
+        j11 = sin_p * ax
+        j12 = cos_p * ay
+        a = j00 * j00 + j01 * j01 + j02 * j02 + 1.0
+        b = j00 * j10 + j01 * j11 + j02 * j12
+        c = j10 * j10 + j11 * j11 + j12 * j12 + 1.0
+        inv_det = 1.0 / (a * c - b * b)
+        wx = (c * vx - b * vy) * inv_det  # (J Jᵀ)⁻¹ v
+        wy = (a * vy - b * vx) * inv_det
+        total[0] += j00 * wx + j10 * wy
+        total[1] += j01 * wx + j11 * wy
+        total[2] += j02 * wx + j12 * wy
+        total[3] += wx
+        total[4] += wy
+    count = float(np.count_nonzero(participants))
+    out[:] = [v / count for v in total]
+    return out
     rho_c = np.maximum(rho[acting], RHO_FLOOR_FRACTION * rho0_m)
     magnitude = gain * (1.0 / rho_c - 1.0 / rho0_m) / (rho_c * rho_c)
     d = dist[rows[acting], nearest[acting]]

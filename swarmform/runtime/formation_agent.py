@@ -173,7 +173,8 @@ class FormationAgent:
         if self._started_at_s is None:
             self._started_at_s = now_s
         n = self.n
-        etas = np.tile(self.eta, (n, 1))
+        etas = np.empty((n, 5))
+        etas[self.index] = self.eta
         mask = np.zeros(n, dtype=bool)
         covariances = self._default_cov.copy()
         covariances[self.index] = own_covariance_m2
@@ -188,21 +189,27 @@ class FormationAgent:
             if record is None:
                 # Never heard from: out of consensus; its configured Σ, inflated by the time
                 # since we started, stands in (stricter, never looser).
+                etas[j] = self.eta
                 age_s = now_s - self._started_at_s
-                covariances[j] = covariances[j] + (v_max * age_s) ** 2 * np.eye(2)
+                grow_m2 = (v_max * age_s) ** 2
+                covariances[j, 0, 0] += grow_m2
+                covariances[j, 1, 1] += grow_m2
                 views[self.ids[j]] = NeighbourView(age_s, age_s > self.stale_after_s, False, False)
                 continue
             since_s = record.sent_at_s if self.age_from_sent else record.received_at_s
             age_s = max(0.0, now_s - since_s)
             stale = age_s > self.stale_after_s
             lost = (not record.alive) or (not record.healthy) or age_s > self.lost_after_s
-            inflation_m = v_max * (min(age_s, LOST_INFLATION_CAP_S) if stale else 0.0)
-            covariance = record.covariance_m2 + inflation_m**2 * np.eye(2)
-            covariances[j] = covariance
+            covariances[j] = record.covariance_m2
+            if stale:
+                grow_m2 = (v_max * min(age_s, LOST_INFLATION_CAP_S)) ** 2
+                covariances[j, 0, 0] += grow_m2
+                covariances[j, 1, 1] += grow_m2
+            covariance = covariances[j]
             # Delay compensation: a copy sent at t_j was computed for t_j + Δt (eq. 42); bring
             # it to now with its feed-forward rate (command + repulsion, no consensus term),
             # so consensus neither drags on late data nor oscillates through the delay.
-            lead_s = float(np.clip(age_s - self.params.dt_s, -self.params.dt_s, self.stale_after_s))
+            lead_s = min(max(age_s - self.params.dt_s, -self.params.dt_s), self.stale_after_s)
             etas[j] = record.eta + lead_s * record.eta_rate
             if lost:
                 constrained[j] = False

@@ -60,8 +60,12 @@ class SimVehicle:
         self._healthy = True
 
     def _draw(self, covariance_m2: FloatArray) -> FloatArray:
-        chol = np.linalg.cholesky(covariance_m2)
-        return np.asarray(chol @ self._rng.standard_normal(2), dtype=np.float64)
+        """One sample of N(0, Σ) through the 2×2 Cholesky factor, in closed form."""
+        a = math.sqrt(covariance_m2[0, 0])
+        b = covariance_m2[1, 0] / a
+        c = math.sqrt(max(covariance_m2[1, 1] - b * b, 0.0))
+        z0, z1 = self._rng.standard_normal(2).tolist()
+        return np.array([a * z0, b * z0 + c * z1])
 
     # ---------------------------------------------------------------- Vehicle
     def start(self) -> None:
