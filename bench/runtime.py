@@ -94,8 +94,13 @@ def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dic
         if via_router:
             port = free_port()
             endpoint = f"tcp/127.0.0.1:{port}"
-            procs.append(subprocess.Popen([*cli, "router", "--listen", endpoint],
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(
+                subprocess.Popen(
+                    [*cli, "router", "--listen", endpoint],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
             wait_port(port)
             nets = [["--mode", "client", "--connect", endpoint]] * n
             probe_net = NetworkConfig(mode="client", connect=[endpoint])
@@ -103,15 +108,32 @@ def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dic
             ports = [free_port() for _ in range(n)]
             eps = [f"tcp/127.0.0.1:{p}" for p in ports]
             # Each peer dials the previous ones; gossip completes the mesh.
-            nets = [["--mode", "peer", "--listen", eps[i]]
-                    + [x for e in eps[:i] for x in ("--connect", e)] for i in range(n)]
+            nets = [
+                ["--mode", "peer", "--listen", eps[i]]
+                + [x for e in eps[:i] for x in ("--connect", e)]
+                for i in range(n)
+            ]
             probe_net = NetworkConfig(mode="peer", connect=eps[:1])
         agents = []
         for i in range(n):
-            agents.append(subprocess.Popen(
-                [*cli, "agent", "--config", str(config), "--id", f"a{i}", "--autostart",
-                 "--log-level", "WARNING", *nets[i]],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            agents.append(
+                subprocess.Popen(
+                    [
+                        *cli,
+                        "agent",
+                        "--config",
+                        str(config),
+                        "--id",
+                        f"a{i}",
+                        "--autostart",
+                        "--log-level",
+                        "WARNING",
+                        *nets[i],
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         procs += agents
         latest: dict[str, Telemetry] = {}
         lock = threading.Lock()
@@ -147,8 +169,12 @@ def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dic
                 p.kill()
     ticks = sum(final[k].tick - start.get(k, (0, 0))[0] for k in final)
     missed = sum(final[k].missed_ticks - start.get(k, (0, 0))[1] for k in final)
-    p50 = [t.links["_state_latency"]["p50_s"] for t in final.values() if "_state_latency" in t.links]
-    p99 = [t.links["_state_latency"]["p99_s"] for t in final.values() if "_state_latency" in t.links]
+    p50 = [
+        t.links["_state_latency"]["p50_s"] for t in final.values() if "_state_latency" in t.links
+    ]
+    p99 = [
+        t.links["_state_latency"]["p99_s"] for t in final.values() if "_state_latency" in t.links
+    ]
     return {
         "n": n,
         "rate_hz": rate_hz,
@@ -158,7 +184,9 @@ def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dic
         "jitter_p99_ms": 1e3 * max(t.tick_jitter_p99_s for t in final.values()),
         "latency_p50_ms": 1e3 * median(p50) if p50 else float("nan"),
         "latency_p99_ms": 1e3 * max(p99) if p99 else float("nan"),
-        "cpu_pct_per_agent": 100.0 * median(u[0] - c for u, c in zip(usage, cpu0, strict=True)) / elapsed_s,
+        "cpu_pct_per_agent": 100.0
+        * median(u[0] - c for u, c in zip(usage, cpu0, strict=True))
+        / elapsed_s,
         "rss_mib_per_agent": median(u[1] for u in usage),
     }
 
@@ -200,25 +228,43 @@ def raw_zenoh(via_router: bool, duration_s: float, rate_hz: float) -> dict[str, 
         if via_router:
             port = free_port()
             endpoint = f"tcp/127.0.0.1:{port}"
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "swarmform.apps.cli", "router", "--listen", endpoint],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "swarmform.apps.cli", "router", "--listen", endpoint],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
             wait_port(port)
             sub_conf = pub_conf = {"mode": "client", "connect": {"endpoints": [endpoint]}}
         else:
             port = free_port()
             endpoint = f"tcp/127.0.0.1:{port}"
             sub_conf = {"mode": "peer", "listen": {"endpoints": [endpoint]}}
-            pub_conf = {"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-                        "connect": {"endpoints": [endpoint]}}
+            pub_conf = {
+                "mode": "peer",
+                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+                "connect": {"endpoints": [endpoint]},
+            }
         off = {"scouting": {"multicast": {"enabled": False}}}
         sub = subprocess.Popen(
             [sys.executable, "-c", RAW_SUB, json.dumps({**sub_conf, **off}), str(duration_s + 2.5)],
-            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+        )
         time.sleep(0.5)
         pub = subprocess.Popen(
-            [sys.executable, "-c", RAW_PUB, json.dumps({**pub_conf, **off}), str(duration_s),
-             str(rate_hz)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            [
+                sys.executable,
+                "-c",
+                RAW_PUB,
+                json.dumps({**pub_conf, **off}),
+                str(duration_s),
+                str(rate_hz),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         procs += [pub]
         out, _ = sub.communicate(timeout=duration_s + 30)
         pub.wait(10)
@@ -244,23 +290,34 @@ def main() -> int:
     os.chdir(ROOT)
     raw = {t: raw_zenoh(t == "router", min(args.duration, 10.0), 20.0) for t in ("router", "peer")}
     for r in raw.values():
-        print(f"raw zenoh-python {r['transport']:<6}: p50 {r['latency_p50_ms']:.2f} ms, "
-              f"p99 {r['latency_p99_ms']:.2f} ms ({r['samples']} samples)", flush=True)
+        print(
+            f"raw zenoh-python {r['transport']:<6}: p50 {r['latency_p50_ms']:.2f} ms, "
+            f"p99 {r['latency_p99_ms']:.2f} ms ({r['samples']} samples)",
+            flush=True,
+        )
     cases = [(n, 20.0) for n in (int(s) for s in args.sizes.split(","))] + [(4, 100.0)]
     rows = []
-    print(f"{'transport':<9}{'N':>4}{'Hz':>6}{'missed%':>9}{'jit99 ms':>10}{'lat50 ms':>10}"
-          f"{'lat99 ms':>10}{'x raw50':>8}{'CPU%/ag':>9}{'RSS MiB':>9}", flush=True)
+    print(
+        f"{'transport':<9}{'N':>4}{'Hz':>6}{'missed%':>9}{'jit99 ms':>10}{'lat50 ms':>10}"
+        f"{'lat99 ms':>10}{'x raw50':>8}{'CPU%/ag':>9}{'RSS MiB':>9}",
+        flush=True,
+    )
     for transport in ("router", "peer"):
         for n, rate_hz in cases:
             row = run_case(n, rate_hz, transport == "router", args.duration)
             rows.append(row)
             ratio = row["latency_p50_ms"] / raw[transport]["latency_p50_ms"]
-            print(f"{transport:<9}{n:>4}{rate_hz:>6.0f}{row['missed_pct']:>9.2f}"
-                  f"{row['jitter_p99_ms']:>10.2f}{row['latency_p50_ms']:>10.2f}"
-                  f"{row['latency_p99_ms']:>10.2f}{ratio:>8.2f}{row['cpu_pct_per_agent']:>9.1f}"
-                  f"{row['rss_mib_per_agent']:>9.0f}", flush=True)
+            print(
+                f"{transport:<9}{n:>4}{rate_hz:>6.0f}{row['missed_pct']:>9.2f}"
+                f"{row['jitter_p99_ms']:>10.2f}{row['latency_p50_ms']:>10.2f}"
+                f"{row['latency_p99_ms']:>10.2f}{ratio:>8.2f}{row['cpu_pct_per_agent']:>9.1f}"
+                f"{row['rss_mib_per_agent']:>9.0f}",
+                flush=True,
+            )
     (ROOT / "out").mkdir(exist_ok=True)
-    (ROOT / "out" / "bench_runtime.json").write_text(json.dumps({"raw": raw, "cases": rows}, indent=2))
+    (ROOT / "out" / "bench_runtime.json").write_text(
+        json.dumps({"raw": raw, "cases": rows}, indent=2)
+    )
     return 0
 
 

@@ -288,6 +288,9 @@ def run(args: argparse.Namespace) -> int:
         if operator is not None and operator.process.poll() is not None and not stop.is_set():
             stop.wait(args.settle)  # let the swarm settle after the last command
         status.close()
+        if recorder is not None:
+            # Stop recording together with the monitor, so both cover the same window.
+            recorder.process.send_signal(signal.SIGTERM)
         group.stop(monitor, timeout_s=60.0)
         if recorder is not None:
             group.stop(recorder, timeout_s=30.0)

@@ -1,0 +1,1 @@
+"""Deployment: docker-compose generation (`compose`) and container health probes (`health`)."""

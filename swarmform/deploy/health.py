@@ -1,0 +1,73 @@
+"""Container health probes, run by compose healthchecks: `python -m swarmform.deploy.health`.
+
+    health tcp tcp/127.0.0.1:7447                     # something listens there (the router)
+    health alive --connect tcp/router:7447 --swarm S --id uav1   # agent's liveliness token
+
+Why a liveliness query for agents (not "the process exists"): an agent is healthy when the
+swarm can see it, i.e. its Zenoh liveliness token is reachable through the router — the same
+signal its neighbours and the operator use. Exit code 0 healthy, 1 not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+from collections.abc import Sequence
+
+
+def _host_port(endpoint: str) -> tuple[str, int]:
+    address = endpoint.split("/", 1)[-1]
+    host, _, port = address.rpartition(":")
+    return host.strip("[]"), int(port)
+
+
+def tcp_ok(endpoint: str, timeout_s: float) -> bool:
+    host, port = _host_port(endpoint)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+def alive_ok(connect: str, swarm: str, agent_id: str, timeout_s: float) -> bool:
+    import zenoh
+
+    from swarmform.config.network import NetworkConfig, zenoh_config
+    from swarmform.transport import keys
+
+    net = NetworkConfig(mode="client", connect=[connect])
+    session = zenoh.open(zenoh_config(net))
+    try:
+        replies = session.liveliness().get(keys.alive_key(swarm, agent_id), timeout=timeout_s)
+        return any(reply.ok is not None for reply in replies)
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m swarmform.deploy.health")
+    sub = parser.add_subparsers(dest="probe", required=True)
+    tcp = sub.add_parser("tcp")
+    tcp.add_argument("endpoint")
+    alive = sub.add_parser("alive")
+    alive.add_argument("--connect", required=True)
+    alive.add_argument("--swarm", required=True)
+    alive.add_argument("--id", required=True, dest="agent_id")
+    parser.add_argument("--timeout", type=float, default=3.0)
+    args = parser.parse_args(argv)
+    try:
+        if args.probe == "tcp":
+            ok = tcp_ok(args.endpoint, args.timeout)
+        else:
+            ok = alive_ok(args.connect, args.swarm, args.agent_id, args.timeout)
+    except Exception as exc:  # a probe reports, it does not crash
+        print(f"unhealthy: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    print("healthy" if ok else "unhealthy")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

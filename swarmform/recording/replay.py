@@ -1,0 +1,91 @@
+"""Republish a recording on Zenoh, paced by its log times.
+
+Why a separate Zenoh session instead of `Bus.publish`: a Bus publishes only its own node's
+messages (`sender_id == node_id`), while a replay must keep every original sender id on its
+original key. This opens a plain session from the same `NetworkConfig` (`zenoh_config`) and
+declares one publisher per key, best effort for states/telemetry/rates, reliable for mode
+commands, as the bus does. Each payload is the recorded document packed with msgpack,
+validated by `codec.decode` and re-encoded by `codec.encode`; an invalid one is skipped and
+counted.
+
+Pacing: message k goes out at `start + (log_k − log_0) / speed` on the injected clock.
+`sent_time_s` inside the messages is left as recorded (the senders' clocks), so monitors see
+the original sender timing; their latency statistics are then not meaningful.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from swarmform.config.network import NetworkConfig, zenoh_config
+from swarmform.recording.mcap_io import iter_recording
+from swarmform.runtime.clock import Clock
+from swarmform.transport.codec import Rejection, encode
+from swarmform.transport.keys import KeyKind
+
+
+@dataclass
+class ReplayStats:
+    published: int = 0
+    skipped: int = 0
+    by_kind: dict[str, int] = field(default_factory=dict)
+
+
+def _qos(kind: KeyKind) -> dict[str, Any]:
+    if kind is KeyKind.MODE:
+        return {
+            "congestion_control": zenoh.CongestionControl.BLOCK,
+            "reliability": zenoh.Reliability.RELIABLE,
+        }
+    return {
+        "congestion_control": zenoh.CongestionControl.DROP,
+        "reliability": zenoh.Reliability.BEST_EFFORT,
+    }
+
+
+def replay(
+    path: Path,
+    net: NetworkConfig,
+    clock: Clock,
+    speed: float = 1.0,
+    stop: threading.Event | None = None,
+    listen: list[str] | None = None,
+) -> ReplayStats:
+    """Publish every recorded message of `path`; returns what was sent."""
+    if not speed > 0.0:
+        raise ValueError(f"speed must be > 0, got {speed}")
+    stats = ReplayStats()
+    session = zenoh.open(zenoh_config(net, listen))
+    publishers: dict[str, zenoh.Publisher] = {}
+    try:
+        start_s = clock.now_s()
+        first_ns: int | None = None
+        for record in iter_recording(path):
+            if stop is not None and stop.is_set():
+                break
+            if first_ns is None:
+                first_ns = record.log_time_ns
+            clock.sleep_until(start_s + (record.log_time_ns - first_ns) * 1e-9 / speed)
+            msg = record.message()
+            if isinstance(msg, Rejection):
+                stats.skipped += 1
+                continue
+            pub = publishers.get(record.key)
+            if pub is None:
+                pub = session.declare_publisher(record.key, **_qos(record.kind))
+                publishers[record.key] = pub
+            pub.put(encode(msg))
+            stats.published += 1
+            stats.by_kind[record.kind.value] = stats.by_kind.get(record.kind.value, 0) + 1
+    finally:
+        for pub in publishers.values():
+            with contextlib.suppress(Exception):  # closing must go on
+                pub.undeclare()  # type: ignore[no-untyped-call]
+        session.close()  # type: ignore[no-untyped-call]
+    return stats

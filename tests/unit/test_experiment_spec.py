@@ -1,0 +1,133 @@
+"""Experiment files: grid composition, size scaling, expansion, errors, the TOML writer."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from swarmform.config import ConfigError
+from swarmform.config.loader import config_from_mapping
+from swarmform.experiment.spec import compose_netem, load_experiment, scale_agents
+from swarmform.experiment.tomlout import dumps
+from swarmform.transport.netem import LinkEmulator
+from swarmform.transport.netem_spec import parse_netem
+
+ROOT = Path(__file__).resolve().parents[2]
+CORRIDOR = ROOT / "configs" / "scenarios" / "corridor.toml"
+
+
+def test_compose_netem_specs_parse_and_mean_what_they_say() -> None:
+    assert compose_netem(0, 0) == ""
+    assert compose_netem(20, 100) == "loss random 20% delay 100ms"
+    spec = compose_netem(10, 50, jitter_ms=20, distribution="pareto")
+    assert parse_netem(spec).delay is not None
+    assert "distribution pareto" in spec
+
+
+def test_burst_len_keeps_the_long_run_loss_and_makes_bursts() -> None:
+    spec = compose_netem(20, 0, burst_len=5)
+    assert spec.startswith("loss gemodel")
+    link = LinkEmulator(spec, seed=3)
+    lost = []
+    for k in range(40_000):
+        link.offer(b"x", float(k))
+        lost.append(not link.pop_due(float(k)))
+    loss = sum(lost) / len(lost)
+    assert loss == pytest.approx(0.20, abs=0.015)
+    bursts = []
+    run = 0
+    for flag in lost:
+        if flag:
+            run += 1
+        elif run:
+            bursts.append(run)
+            run = 0
+    assert sum(bursts) / len(bursts) == pytest.approx(5.0, rel=0.1)
+
+
+def test_scale_agents_continues_numbering_and_validates() -> None:
+    base = tomllib.loads(CORRIDOR.read_text())
+    six = scale_agents(base, 6)
+    assert [a["id"] for a in six["swarm"]["agents"]] == [f"uav{k}" for k in range(1, 7)]
+    assert [a["id"] for a in scale_agents(base, 2)["swarm"]["agents"]] == ["uav1", "uav2"]
+    # The corridor's λ = 4 all-to-all consensus is unstable at N = 6: validation says so.
+    with pytest.raises(ConfigError, match="consensus"):
+        config_from_mapping(six)
+    six["controller"]["normalise_consensus"] = True
+    assert len(config_from_mapping(six).swarm.agents) == 6
+    assert len(base["swarm"]["agents"]) == 4  # not mutated
+
+
+def test_smoke_experiment_expands_to_every_combination() -> None:
+    experiment = load_experiment(ROOT / "configs" / "experiments" / "smoke.toml")
+    runs = experiment.runs
+    assert len(runs) == (2 * 2 + 1) * 2
+    assert len({r.run_id for r in runs}) == len(runs)
+    grid = [r for r in runs if r.params["loss_pct"] == 40 and r.params["delay_ms"] == 300]
+    assert {r.seed for r in grid} == {1, 2}
+    assert grid[0].profile_mapping["default"] == "loss random 40% delay 300ms"
+    assert [r.plots for r in grid] == [True, False]  # plots = "first_seed"
+    assert runs[0].config_mapping["scenario"]["duration_s"] == 50.0
+
+
+def test_full_grid_has_108_runs() -> None:
+    experiment = load_experiment(ROOT / "configs" / "experiments" / "loss_delay_grid.toml")
+    assert len(experiment.runs) == 6 * 6 * 3
+    assert max(r.params["loss_pct"] for r in experiment.runs) == 50
+    assert max(r.params["delay_ms"] for r in experiment.runs) == 500
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    (tmp_path / "scenario.toml").write_text(CORRIDOR.read_text())
+    path = tmp_path / "exp.toml"
+    path.write_text(text)
+    return path
+
+
+def test_bad_experiments_fail_at_load_naming_the_problem(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="grid"):
+        load_experiment(_write(tmp_path, 'name = "x"\nscenario = "scenario.toml"\n'))
+    with pytest.raises(ValueError, match="loss"):
+        load_experiment(
+            _write(
+                tmp_path,
+                'name = "x"\nscenario = "scenario.toml"\n[[profile]]\nname = "p"\n'
+                'netem = "loss 120%"\n',
+            )
+        )
+    with pytest.raises(ConfigError, match="unique"):
+        load_experiment(
+            _write(
+                tmp_path,
+                'name = "x"\nscenario = "scenario.toml"\n'
+                '[[profile]]\nname = "p"\nnetem = ""\n[[profile]]\nname = "p"\nnetem = ""\n',
+            )
+        )
+    with pytest.raises(ConfigError, match="consensus"):
+        load_experiment(
+            _write(tmp_path, 'name = "x"\nscenario = "scenario.toml"\nsizes = [9]\n[grid]\n')
+        )
+
+
+def test_profile_files_and_size_scenarios(tmp_path: Path) -> None:
+    profile = 'default = "loss 10%"\n[[schedule]]\nat_s = 5.0\ndefault = ""\n'
+    (tmp_path / "p.toml").write_text(profile)
+    (tmp_path / "s16.toml").write_text((ROOT / "configs/scenarios/corridor16.toml").read_text())
+    path = _write(
+        tmp_path,
+        'name = "x"\nscenario = "scenario.toml"\nsizes = [4, 16]\n'
+        '[size_scenarios]\n16 = "s16.toml"\n[[profile]]\nname = "sched"\nfile = "p.toml"\n',
+    )
+    runs = load_experiment(path).runs
+    assert [r.params["size"] for r in runs] == [4, 16]
+    assert runs[0].profile_mapping["schedule"][0]["at_s"] == 5.0
+
+
+def test_toml_writer_round_trips_configs() -> None:
+    for path in (CORRIDOR, ROOT / "configs/netem/degrade_partition_recover.toml"):
+        data = tomllib.loads(path.read_text())
+        assert tomllib.loads(dumps(data)) == data
+    odd = {"a b": 'quote " and \\ back', "t": {"x": [1, 2.5, True], "y": {"z": None or 0}}}
+    assert tomllib.loads(dumps(odd)) == odd
