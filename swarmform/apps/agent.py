@@ -254,7 +254,11 @@ class AgentProcess:
             AgentState(
                 sender_id=self.agent_id,
                 seq=self.seq,
-                sent_time_s=self.clock.now_s(),
+                # The tick's time, not the time after the step: receivers extrapolate the copy
+                # as computed for sent_time_s + Δt (FormationAgent delay compensation, as the
+                # simulator stamps it); stamping later under-leads every copy by the compute
+                # time and the consensus term then drags the whole swarm behind the command.
+                sent_time_s=now_s,
                 eta=(e[0], e[1], e[2], e[3], e[4]),
                 position_m=(float(position[0]), float(position[1])),
                 covariance_m2=(

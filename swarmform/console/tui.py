@@ -187,7 +187,9 @@ class OperatorApp(App[int]):
                 continue
             for key, _label in COLUMNS[1:]:
                 if table.get_cell(r.agent_id, key) != cells[key]:
-                    table.update_cell(r.agent_id, key, cells[key])
+                    # update_width: a cell that grows (e.g. "–" → "failsafe_hold") widens its
+                    # column instead of being cut to the width of the first value.
+                    table.update_cell(r.agent_id, key, cells[key], update_width=True)
         self.query_one("#swarm", Static).update(swarm_text(snap, self.swarm_name))
         warn = self.query_one("#warnings", Static)
         if snap.warnings:

@@ -15,6 +15,7 @@ Neighbour data ages. For each neighbour j, with `age = now − received_at`:
 - lost (liveliness gone, `age > lost_after_s`, or it reports itself unhealthy): it no longer
   follows the formation, so it leaves the pair constraints and becomes an uncertain circular
   obstacle at its last known position, enlarged by `ξ√λ_max` of its inflated covariance.
+- never heard from: like lost, at its configured start position.
 """
 
 from __future__ import annotations
@@ -106,6 +107,7 @@ class FormationAgent:
             [np.asarray(a.covariance.matrix(), dtype=np.float64) for a in config.swarm.agents]
         )
         self._neighbours: dict[int, NeighbourRecord] = {}
+        self._start_positions = core.vrb_positions(self.eta, self.formation.base_m)
         self._started_at_s: float | None = None
 
     # ----------------------------------------------------------------- inputs
@@ -187,14 +189,21 @@ class FormationAgent:
                 continue
             record = self._neighbours.get(j)
             if record is None:
-                # Never heard from: out of consensus; its configured Σ, inflated by the time
-                # since we started, stands in (stricter, never looser).
+                # Never heard from: it is not flying the formation with us (not started, or
+                # cut off since before we started). It stays out of consensus and of the pair
+                # constraints and is avoided as an uncertain obstacle where the configuration
+                # puts it at the start (its configured Σ). Inflating its Σ by v_max·(time since
+                # we started) instead would grow the pair constraints without bound and blow
+                # the formation up while a neighbour process is merely slow to start.
                 etas[j] = self.eta
+                constrained[j] = False
+                start = self._start_positions[j]
+                spread_m = self.params.xi * math.sqrt(float(np.linalg.eigvalsh(covariances[j])[-1]))
+                extra_obstacles.append(
+                    (float(start[0]), float(start[1]), float(self.formation.radii_m[j]) + spread_m)
+                )
                 age_s = now_s - self._started_at_s
-                grow_m2 = (v_max * age_s) ** 2
-                covariances[j, 0, 0] += grow_m2
-                covariances[j, 1, 1] += grow_m2
-                views[self.ids[j]] = NeighbourView(age_s, age_s > self.stale_after_s, False, False)
+                views[self.ids[j]] = NeighbourView(age_s, True, True, False)
                 continue
             since_s = record.sent_at_s if self.age_from_sent else record.received_at_s
             age_s = max(0.0, now_s - since_s)

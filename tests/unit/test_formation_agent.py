@@ -51,6 +51,8 @@ def test_fresh_neighbours_pull_the_copy_towards_them() -> None:
 def test_stale_neighbour_leaves_the_consensus_sum() -> None:
     agent = _agent()
     _feed(agent, "b", [0.0, 10.0, 10.0, 5.0, 0.0], 0.0, 1)
+    _feed(agent, "c", [0.0, 10.0, 10.0, 0.0, 0.0], 0.9, 1)
+    _feed(agent, "d", [0.0, 10.0, 10.0, 0.0, 0.0], 0.9, 1)
     out = agent.tick(1.0, SIGMA2, np.zeros(5), active=True)  # b is 1 s old > 0.5 s
     assert out.neighbours["b"].stale
     assert out.eta[3] == pytest.approx(0.0)
@@ -98,3 +100,16 @@ def test_inactive_agent_holds_its_copy() -> None:
     out = agent.tick(0.1, SIGMA2, np.array([0.0, 0.0, 0.0, 1.0, 0.0]), active=False)
     assert out.result is None and not out.moved
     np.testing.assert_allclose(out.eta, [0.0, 10.0, 10.0, 0.0, 0.0])
+
+
+def test_never_heard_neighbour_is_an_obstacle_at_its_start_not_a_growing_constraint() -> None:
+    agent = _agent()
+    for k, other in enumerate(("b", "c")):
+        _feed(agent, other, [0.0, 10.0, 10.0, 0.0, 0.0], 29.9, k + 1)
+    # d never spoke. Long after start, a grown Σ_d would force the scale up; it must not.
+    out = agent.tick(30.0, SIGMA2, np.zeros(5), active=True)
+    assert out.neighbours["d"].lost and not out.neighbours["d"].alive
+    assert out.result is not None
+    pairs = {tuple(p) for p in out.result.diagnostics.pair_index.tolist()}
+    assert all(3 not in pair for pair in pairs)
+    np.testing.assert_allclose(out.eta[1:3], [10.0, 10.0], atol=1e-9)
