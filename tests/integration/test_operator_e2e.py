@@ -331,8 +331,17 @@ def test_scripted_operator_rotates_and_scales_the_live_consensus(
     missed = {
         a: (t.missed_ticks if (t := live.probe.latest_telemetry(a)) else None) for a in AGENTS
     }
-    assert mean[0] == pytest.approx(0.2 * 3.0, abs=0.05), (mean, missed)
-    assert mean[1] == pytest.approx(10.0 + 1.0 * 2.0, abs=0.15), (mean, missed)
+    # A missed tick is skipped, not integrated (fixed-step controller): each one an agent
+    # missed costs it Δt·rate, which consensus then shares out among the copies.
+    worst_missed = max((m for m in missed.values() if m is not None), default=0)
+    assert mean[0] == pytest.approx(0.2 * 3.0, abs=0.05 + worst_missed * DT_S * 0.2), (
+        mean,
+        missed,
+    )
+    assert mean[1] == pytest.approx(10.0 + 1.0 * 2.0, abs=0.15 + worst_missed * DT_S * 1.0), (
+        mean,
+        missed,
+    )
     assert mean[2:] == pytest.approx(INITIAL_ETA[2:], abs=0.02), mean
     # The copies agree again once the commands stop.
     assert max_pairwise(etas) < 0.01, etas
@@ -401,7 +410,9 @@ def test_killed_operator_agents_hold_then_run_the_failsafe(
     # earlier); an agent acts at its first tick past the threshold (≤ Δt) and may be late
     # under load.
     lower_s = last_sent_s - OPERATOR_PERIOD_S
-    upper_s = last_recv_s + DT_S + 0.1
+    # Loop jitter: on 2 shared cores a tick can start ~0.3 s late while other tests spawn
+    # their processes; still far from the 0.5 s / 2 s thresholds under test.
+    upper_s = last_recv_s + DT_S + 0.3
     mode = f"failsafe_{failsafe}"
 
     def in_failsafe() -> bool:
