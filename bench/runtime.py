@@ -81,6 +81,7 @@ def proc_usage(pid: int) -> tuple[float, float]:
 def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dict[str, Any]:
     sys.path.insert(0, str(ROOT))
     from swarmform.config.network import NetworkConfig
+    from swarmform.console.status import STATE_LATENCY_KEY
     from swarmform.transport.bus import Bus
     from swarmform.transport.messages import Telemetry
 
@@ -170,10 +171,10 @@ def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dic
     ticks = sum(final[k].tick - start.get(k, (0, 0))[0] for k in final)
     missed = sum(final[k].missed_ticks - start.get(k, (0, 0))[1] for k in final)
     p50 = [
-        t.links["_state_latency"]["p50_s"] for t in final.values() if "_state_latency" in t.links
+        t.links[STATE_LATENCY_KEY]["p50_s"] for t in final.values() if STATE_LATENCY_KEY in t.links
     ]
     p99 = [
-        t.links["_state_latency"]["p99_s"] for t in final.values() if "_state_latency" in t.links
+        t.links[STATE_LATENCY_KEY]["p99_s"] for t in final.values() if STATE_LATENCY_KEY in t.links
     ]
     return {
         "n": n,

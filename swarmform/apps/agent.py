@@ -30,6 +30,7 @@ from swarmform import core
 from swarmform.config import ConfigError, SwarmformConfig, load_config
 from swarmform.config.network import NetworkConfig
 from swarmform.console.commands import CommandState
+from swarmform.console.status import STATE_LATENCY_KEY
 from swarmform.runtime.clock import Clock, WallClock
 from swarmform.runtime.formation_agent import FormationAgent, TickOutput
 from swarmform.runtime.loop import TickStats
@@ -301,8 +302,7 @@ class AgentProcess:
                     links[src] = {k: float(v) for k, v in counters.items()}
         latencies = sorted(self._latency_window)
         if latencies:
-            links.setdefault("_state_latency", {})
-            links["_state_latency"] = {
+            links[STATE_LATENCY_KEY] = {
                 "p50_s": latencies[len(latencies) // 2],
                 "p99_s": latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))],
                 "samples": float(len(latencies)),

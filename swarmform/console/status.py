@@ -103,19 +103,30 @@ def _wrap_pi(x: float) -> float:
     return (x + math.pi) % (2.0 * math.pi) - math.pi
 
 
+STATE_LATENCY_KEY = "_state_latency"
+"""Telemetry `links` entry in which an agent reports its measured state latency (p50/p99)."""
+
+
 def link_loss_and_latency(
     links: Mapping[str, Mapping[str, float]],
 ) -> tuple[float | None, float | None]:
-    """Aggregate per-link receive counters → (loss %, mean latency ms) over all incoming links.
+    """Aggregate per-link receive counters → (loss %, latency ms) over all incoming links.
 
-    Loss = dropped / sent; latency = delivered-weighted mean of the links' mean delay.
+    Loss = dropped / sent over the emulated links. Latency: the agent's measured state
+    latency (send → its receipt, p50) when it reports one, which includes any emulated
+    delay; else the delivered-weighted mean of the emulated links' mean delay.
     """
-    sent = sum(float(c.get("sent", 0.0)) for c in links.values())
-    dropped = sum(float(c.get("dropped", 0.0)) for c in links.values())
-    delivered = sum(float(c.get("delivered", 0.0)) for c in links.values())
+    emulated = {k: c for k, c in links.items() if not k.startswith("_")}
+    sent = sum(float(c.get("sent", 0.0)) for c in emulated.values())
+    dropped = sum(float(c.get("dropped", 0.0)) for c in emulated.values())
+    delivered = sum(float(c.get("delivered", 0.0)) for c in emulated.values())
     loss = 100.0 * dropped / sent if sent > 0 else None
+    measured = links.get(STATE_LATENCY_KEY, {}).get("p50_s")
+    if measured is not None:
+        return loss, 1000.0 * float(measured)
     weighted = sum(
-        float(c.get("delivered", 0.0)) * float(c.get("mean_delay_s", 0.0)) for c in links.values()
+        float(c.get("delivered", 0.0)) * float(c.get("mean_delay_s", 0.0))
+        for c in emulated.values()
     )
     latency = 1000.0 * weighted / delivered if delivered > 0 else None
     return loss, latency
