@@ -5,8 +5,9 @@ For each case it starts N `swarmform agent --autostart` processes on `sim://` ve
 back from every agent's own telemetry: ticks, missed ticks, tick-start jitter p99 and the
 state latency it measured (send → its receive callback, both on the host's monotonic
 clock); CPU % and RSS per agent from /proc. The baseline, measured in the same run: raw
-zenoh-python one-way latency between two plain processes, through a router and peer to
-peer, publishing the same payload size at the same rate.
+zenoh-python one-way latency among 4 plain processes in the agents' pattern (each publishes
+its own key at 20 Hz with AgentState's payload size and subscribes to all), through a router
+and peer to peer.
 
     .venv/bin/python bench/runtime.py                 # the full table (about 5 minutes)
     .venv/bin/python bench/runtime.py --duration 10   # quicker
@@ -192,39 +193,39 @@ def run_case(n: int, rate_hz: float, via_router: bool, duration_s: float) -> dic
     }
 
 
-RAW_SUB = """
-import sys, time, zenoh, json
+RAW_NODE = """
+import sys, time, json, zenoh
 conf = zenoh.Config.from_json5(sys.argv[1])
+me, duration_s, rate_hz = sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 lat = []
 with zenoh.open(conf) as s:
     def cb(sample):
-        sent = float(bytes(sample.payload.to_bytes())[:20])
-        lat.append(time.monotonic() - sent)
-    sub = s.declare_subscriber("rawbench/x", cb)
-    time.sleep(float(sys.argv[2]))
-print(json.dumps(sorted(lat)))
-"""
-
-RAW_PUB = """
-import sys, time, zenoh
-conf = zenoh.Config.from_json5(sys.argv[1])
-with zenoh.open(conf) as s:
-    pub = s.declare_publisher("rawbench/x", congestion_control=zenoh.CongestionControl.DROP,
+        now = time.monotonic()
+        if not str(sample.key_expr).endswith("/" + me):
+            lat.append(now - float(bytes(sample.payload.to_bytes())[:20]))
+    sub = s.declare_subscriber("rawbench/*", cb)
+    pub = s.declare_publisher("rawbench/" + me, congestion_control=zenoh.CongestionControl.DROP,
                               express=True)
-    time.sleep(1.0)
-    end = time.monotonic() + float(sys.argv[2])
-    period = 1.0 / float(sys.argv[3])
+    time.sleep(1.5)
+    del lat[:]
+    end = time.monotonic() + duration_s
+    period = 1.0 / rate_hz
     nxt = time.monotonic()
     while time.monotonic() < end:
-        pub.put(f"{time.monotonic():20.9f}".encode() + b"x" * 330)
+        pub.put(f"{time.monotonic():20.9f}".encode() + b"x" * 380)
         nxt += period
         time.sleep(max(0.0, nxt - time.monotonic()))
+    time.sleep(0.5)
+print(json.dumps(lat))
 """
 
 
-def raw_zenoh(via_router: bool, duration_s: float, rate_hz: float) -> dict[str, Any]:
-    """One-way latency of plain zenoh-python between two processes (same payload size)."""
+def raw_zenoh(via_router: bool, n: int, duration_s: float, rate_hz: float) -> dict[str, Any]:
+    """Plain zenoh-python in the agents' pattern: N processes, each publishing its own key
+    at `rate_hz` (a payload of AgentState's size) and subscribing to everyone's; one-way
+    latency from each put to every other process's callback. No swarmform code involved."""
     procs: list[subprocess.Popen[bytes]] = []
+    off = {"scouting": {"multicast": {"enabled": False}}}
     try:
         if via_router:
             port = free_port()
@@ -237,44 +238,43 @@ def raw_zenoh(via_router: bool, duration_s: float, rate_hz: float) -> dict[str, 
                 )
             )
             wait_port(port)
-            sub_conf = pub_conf = {"mode": "client", "connect": {"endpoints": [endpoint]}}
+            confs = [{"mode": "client", "connect": {"endpoints": [endpoint]}}] * n
         else:
-            port = free_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
-            sub_conf = {"mode": "peer", "listen": {"endpoints": [endpoint]}}
-            pub_conf = {
-                "mode": "peer",
-                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-                "connect": {"endpoints": [endpoint]},
-            }
-        off = {"scouting": {"multicast": {"enabled": False}}}
-        sub = subprocess.Popen(
-            [sys.executable, "-c", RAW_SUB, json.dumps({**sub_conf, **off}), str(duration_s + 2.5)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-        )
-        time.sleep(0.5)
-        pub = subprocess.Popen(
-            [
-                sys.executable,
-                "-c",
-                RAW_PUB,
-                json.dumps({**pub_conf, **off}),
-                str(duration_s),
-                str(rate_hz),
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        procs += [pub]
-        out, _ = sub.communicate(timeout=duration_s + 30)
-        pub.wait(10)
+            eps = [f"tcp/127.0.0.1:{free_port()}" for _ in range(n)]
+            confs = [
+                {
+                    "mode": "peer",
+                    "listen": {"endpoints": [eps[i]]},
+                    "connect": {"endpoints": eps[:i]},
+                }
+                for i in range(n)
+            ]
+        nodes = [
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    RAW_NODE,
+                    json.dumps({**confs[i], **off}),
+                    f"n{i}",
+                    str(duration_s),
+                    str(rate_hz),
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+            )
+            for i in range(n)
+        ]
+        lat: list[float] = []
+        for node in nodes:
+            out, _ = node.communicate(timeout=duration_s + 30)
+            lat += json.loads(out)
     finally:
         for p in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
                 p.wait(10)
-    lat = json.loads(out)
+    lat.sort()
     return {
         "transport": "router" if via_router else "peer",
         "samples": len(lat),
@@ -289,7 +289,9 @@ def main() -> int:
     parser.add_argument("--sizes", default="4,16,32")
     args = parser.parse_args()
     os.chdir(ROOT)
-    raw = {t: raw_zenoh(t == "router", min(args.duration, 10.0), 20.0) for t in ("router", "peer")}
+    raw = {
+        t: raw_zenoh(t == "router", 4, min(args.duration, 10.0), 20.0) for t in ("router", "peer")
+    }
     for r in raw.values():
         print(
             f"raw zenoh-python {r['transport']:<6}: p50 {r['latency_p50_ms']:.2f} ms, "

@@ -146,7 +146,7 @@ class AgentProcess:
                 msg.healthy,
                 msg.seq,
                 received_s,
-                sent_at_s=msg.sent_time_s,
+                sent_at_s=msg.sent_time_s if msg.tick_time_s is None else msg.tick_time_s,
                 eta_rate=np.asarray(msg.eta_rate, dtype=np.float64),
             )
         for agent_id, alive in liveliness:
@@ -255,11 +255,13 @@ class AgentProcess:
             AgentState(
                 sender_id=self.agent_id,
                 seq=self.seq,
-                # The tick's time, not the time after the step: receivers extrapolate the copy
-                # as computed for sent_time_s + Δt (FormationAgent delay compensation, as the
-                # simulator stamps it); stamping later under-leads every copy by the compute
-                # time and the consensus term then drags the whole swarm behind the command.
-                sent_time_s=now_s,
+                # sent_time_s is the publish instant (state latency is measured from it);
+                # tick_time_s the tick the copy was computed at: receivers extrapolate it as
+                # computed for tick_time_s + Δt. Using the publish instant there would
+                # under-lead every copy by the compute time, and the consensus term would then
+                # drag the whole swarm behind the command.
+                sent_time_s=self.clock.now_s(),
+                tick_time_s=now_s,
                 eta=(e[0], e[1], e[2], e[3], e[4]),
                 position_m=(float(position[0]), float(position[1])),
                 covariance_m2=(

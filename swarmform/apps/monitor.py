@@ -107,7 +107,15 @@ class SwarmObserver:
         ready = [s for s in states if s is not None]
         if self._first_sample_s is None:
             self._first_sample_s = now_s
-        leads_s = np.array([min(max(now_s - s.sent_time_s, 0.0), MAX_LEAD_S) for s in ready])
+        leads_s = np.array(
+            [
+                min(
+                    max(now_s - (s.sent_time_s if s.tick_time_s is None else s.tick_time_s), 0.0),
+                    MAX_LEAD_S,
+                )
+                for s in ready
+            ]
+        )
         rates = np.array([s.eta_rate for s in ready])
         shift_m = rates[:, 3:5] * leads_s[:, None]
         nan2 = (float("nan"), float("nan"))

@@ -151,6 +151,7 @@ def _to_wire(msg: Message) -> dict[str, Any]:
             "true_position_m": (
                 None if msg.true_position_m is None else [float(v) for v in msg.true_position_m]
             ),
+            "tick_time_s": None if msg.tick_time_s is None else float(msg.tick_time_s),
             "projection_acted": bool(msg.projection_acted),
             "infeasible": bool(msg.infeasible),
         }
@@ -437,6 +438,7 @@ _SPECS: Final[dict[KeyKind, dict[str, _Field]]] = {
         "reference_m": _vec2,
         "eta_rate": _vec5,
         "true_position_m": _opt_vec2,
+        "tick_time_s": _opt_float,
         "projection_acted": _bool,
         "infeasible": _bool,
     },

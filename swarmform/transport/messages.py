@@ -42,7 +42,8 @@ class AgentState:
     (operator command + repulsion, without the consensus term; receivers extrapolate η by it
     over the message's age); ``true_position_m`` is the ground
     truth, known only to simulated vehicles (None otherwise), so monitors can count real
-    collisions; ``projection_acted`` / ``infeasible`` are the step's diagnostics.
+    collisions; ``tick_time_s`` the sender's tick instant its η was computed at (None: the send
+    time); ``projection_acted`` / ``infeasible`` are the step's diagnostics.
     """
 
     sender_id: str
@@ -58,6 +59,7 @@ class AgentState:
     reference_m: tuple[float, float] = (0.0, 0.0)
     eta_rate: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     true_position_m: tuple[float, float] | None = None
+    tick_time_s: float | None = None
     projection_acted: bool = False
     infeasible: bool = False
     schema: int = SCHEMA_VERSION
