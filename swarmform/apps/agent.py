@@ -15,20 +15,18 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
 
 from swarmform import core
+from swarmform.apps.common import add_network_arguments, network_from_args, stop_on_signals
 from swarmform.config import ConfigError, SwarmformConfig, load_config
-from swarmform.config.network import NetworkConfig
 from swarmform.console.commands import CommandState
 from swarmform.console.status import STATE_LATENCY_KEY
 from swarmform.runtime.clock import Clock, WallClock
@@ -419,9 +417,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--vehicle", default=None, help="vehicle URL, overriding the config (sim://, udpout:…)"
     )
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
-    parser.add_argument("--listen", action="append", default=None, help="Zenoh listen endpoint")
-    parser.add_argument("--connect", action="append", default=None, help="Zenoh connect endpoint")
-    parser.add_argument("--mode", choices=["peer", "client"], default=None, help="Zenoh mode")
+    add_network_arguments(parser)
     parser.add_argument("--netem", default=None, help="netem spec or profile TOML (receive side)")
     parser.add_argument(
         "--netem-t0",
@@ -431,19 +427,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=None, help="seed for sim vehicle and netem")
     parser.add_argument("--log-level", default="INFO")
-
-
-def network_overrides(
-    net: NetworkConfig, mode: str | None, connect: list[str] | None, listen: list[str] | None
-) -> NetworkConfig:
-    changes: dict[str, object] = {}
-    if mode is not None:
-        changes["mode"] = mode
-    if connect:
-        changes["connect"] = list(connect)
-    if listen:
-        changes["listen"] = list(listen)
-    return net.model_copy(update=changes) if changes else net
 
 
 def run(args: argparse.Namespace) -> int:
@@ -459,7 +442,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     seed = config.sim.seed if args.seed is None else args.seed
     clock = WallClock()
-    net = network_overrides(config.network, args.mode, args.connect, args.listen)
+    net = network_from_args(config.network, args)
     netem = None
     link_hook = None
     if args.netem:
@@ -488,14 +471,9 @@ def run(args: argparse.Namespace) -> int:
     agent = AgentProcess(
         config, args.agent_id, bus, vehicle, clock, args.autostart, netem, int(time.time() * 1000)
     )
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        LOG.info("%s: signal %d, holding and shutting down", args.agent_id, signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_on_signals(
+        lambda signum: LOG.info("%s: signal %d, holding and shutting down", args.agent_id, signum)
+    )
     try:
         agent.start()
         LOG.info(

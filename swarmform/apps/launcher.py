@@ -25,9 +25,9 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import IO
 
+from swarmform.apps.common import stop_on_signals
 from swarmform.config import ConfigError, SwarmformConfig, load_config
 
 PR_SET_PDEATHSIG = 1
@@ -178,13 +178,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir: Path = args.out
     out_dir.mkdir(parents=True, exist_ok=True)
     group = ProcessGroup(out_dir / "logs")
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_on_signals()
     config_path = str(args.config)
     scenario_s = config.scenario.duration_s if config.scenario is not None else None
     duration_s = args.duration if args.duration is not None else scenario_s
@@ -323,7 +317,7 @@ class StatusBoard:
     """The launcher's own Zenoh view: liveliness and telemetry, as a table on stderr."""
 
     def __init__(self, config: SwarmformConfig, net_args: list[str], quiet: bool) -> None:
-        from swarmform.apps.agent import network_overrides
+        from swarmform.apps.common import network_overrides
         from swarmform.transport.bus import Bus
         from swarmform.transport.messages import Telemetry
 

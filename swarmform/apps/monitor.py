@@ -16,16 +16,15 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
 
+from swarmform.apps.common import add_network_arguments, network_from_args, stop_on_signals
 from swarmform.config import ConfigError, SwarmformConfig, load_config
 from swarmform.io.metrics import compute_metrics
 from swarmform.io.trace import Trace
@@ -235,15 +234,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, required=True)
     parser.add_argument("--out", type=Path, default=Path("out/monitor"))
     parser.add_argument("--duration", type=float, default=None)
-    parser.add_argument("--mode", choices=["peer", "client"], default=None)
-    parser.add_argument("--connect", action="append", default=None)
-    parser.add_argument("--listen", action="append", default=None)
+    add_network_arguments(parser)
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--log-level", default="INFO")
 
 
 def run(args: argparse.Namespace) -> int:
-    from swarmform.apps.agent import network_overrides
     from swarmform.transport.bus import Bus
 
     logging.basicConfig(
@@ -255,14 +251,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(f"swarmform monitor: {error}", file=sys.stderr)
         return 2
-    net = network_overrides(config.network, args.mode, args.connect, args.listen)
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    net = network_from_args(config.network, args)
+    stop = stop_on_signals()
     clock = WallClock()
     with Bus(net, swarm=config.swarm.name, node_id="monitor") as bus:
         metrics = run_monitor(config, bus, clock, args.out, stop, args.duration, not args.no_plots)

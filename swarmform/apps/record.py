@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
-from types import FrameType
 
+from swarmform.apps.common import add_network_arguments, network_from_args, stop_on_signals
 from swarmform.config import ConfigError, load_config
 
 LOG = logging.getLogger("swarmform.record")
@@ -26,14 +24,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, required=True, help="swarm or scenario TOML")
     parser.add_argument("--out", type=Path, required=True, help="FILE.mcap")
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
-    parser.add_argument("--mode", choices=["peer", "client"], default=None)
-    parser.add_argument("--connect", action="append", default=None)
-    parser.add_argument("--listen", action="append", default=None)
+    add_network_arguments(parser)
     parser.add_argument("--log-level", default="INFO")
 
 
 def run(args: argparse.Namespace) -> int:
-    from swarmform.apps.agent import network_overrides
     from swarmform.recording.mcap_io import Recorder
     from swarmform.transport.bus import Bus
 
@@ -46,14 +41,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(f"swarmform record: {error}", file=sys.stderr)
         return 2
-    net = network_overrides(config.network, args.mode, args.connect, args.listen)
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    net = network_from_args(config.network, args)
+    stop = stop_on_signals()
     # The edge of the system: the recorder stamps log times with the host's clocks.
     recorder = Recorder(
         args.out,

@@ -7,12 +7,10 @@ the network settings (mode, endpoints); without it, `--mode`/`--connect` alone a
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 from pathlib import Path
-from types import FrameType
 
+from swarmform.apps.common import add_network_arguments, network_from_args, stop_on_signals
 from swarmform.config import ConfigError, load_config
 
 
@@ -20,13 +18,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", type=Path, help="FILE.mcap")
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
     parser.add_argument("--config", type=Path, default=None, help="config with [network]")
-    parser.add_argument("--mode", choices=["peer", "client"], default=None)
-    parser.add_argument("--connect", action="append", default=None)
-    parser.add_argument("--listen", action="append", default=None)
+    add_network_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    from swarmform.apps.agent import network_overrides
     from swarmform.config.network import NetworkConfig
     from swarmform.recording.replay import replay
     from swarmform.runtime.clock import WallClock
@@ -39,14 +34,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(f"swarmform replay: {error}", file=sys.stderr)
         return 2
-    net = network_overrides(base, args.mode, args.connect, args.listen)
-    stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    net = network_from_args(base, args)
+    stop = stop_on_signals()
     try:
         stats = replay(args.recording, net, WallClock(), args.speed, stop, args.listen)
     except ValueError as error:

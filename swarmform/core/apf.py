@@ -21,9 +21,17 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from swarmform.core.transform import _jacobian_entries, _pinv_entries
+
 FloatArray = NDArray[np.float64]
 
 RHO_FLOOR_FRACTION = 1e-3
+
+
+def _push_m_s(rho_m: float, rho0_m: float, gain: float) -> float:
+    """Eq. 46's magnitude ``mu (1/rho - 1/rho_0) / rho^2``, rho clamped at the floor."""
+    rho_c = max(rho_m, RHO_FLOOR_FRACTION * rho0_m)
+    return gain * (1.0 / rho_c - 1.0 / rho0_m) / (rho_c * rho_c)
 
 
 def repulsion(
@@ -50,8 +58,7 @@ def repulsion(
     rho = float(rho_all[k]) - inflation_m
     if not rho < rho0_m:
         return 0.0, 0.0, rho
-    rho_c = max(rho, RHO_FLOOR_FRACTION * rho0_m)
-    magnitude = gain * (1.0 / rho_c - 1.0 / rho0_m) / (rho_c * rho_c)
+    magnitude = _push_m_s(rho, rho0_m, gain)
     d = float(dist[k])
     if d > 0.0:
         gx = float(dx[k]) / d
@@ -101,7 +108,6 @@ def repulsion_all(
     acting = np.flatnonzero((rho < rho0_m) & participants)
     if acting.shape[0] == 0:
         return out
-    floor_m = RHO_FLOOR_FRACTION * rho0_m
     total = [0.0, 0.0, 0.0, 0.0, 0.0]
     # Few robots act at once: plain floats beat numpy's per-call overhead here.
     for rho_k, d, gx_raw, gy_raw, ax, ay in zip(
@@ -113,58 +119,12 @@ def repulsion_all(
         cy[acting].tolist(),
         strict=True,
     ):
-        rho_c = max(rho_k, floor_m)
-        magnitude = gain * (1.0 / rho_c - 1.0 / rho0_m) / (rho_c * rho_c)
+        magnitude = _push_m_s(rho_k, rho0_m, gain)
         gx, gy = (gx_raw / d, gy_raw / d) if d > 0.0 else (1.0, 0.0)
         vx, vy = magnitude * gx, magnitude * gy
-        # Eq. 8: J = [M | I], M's columns d/dφ, d/ds_x, d/ds_y; eq. 9: J⁺ = Jᵀ (J Jᵀ)⁻¹.
-        j00 = -sin_p * sx * ax - cos_p * sy * ay
-        j01 = cos_p * ax
-        j02 = -sin_p * ay
-        j10 = cos_p * sx * ax - sin_p * sy * ay
-        j11 = sin_p * ax
-        j12 = cos_p * ay
-        a = j00 * j00 + j01 * j01 + j02 * j02 + 1.0
-        b = j00 * j10 + j01 * j11 + j02 * j12
-        c = j10 * j10 + j11 * j11 + j12 * j12 + 1.0
-        inv_det = 1.0 / (a * c - b * b)
-        wx = (c * vx - b * vy) * inv_det  # (J Jᵀ)⁻¹ v
-        wy = (a * vy - b * vx) * inv_det
-        total[0] += j00 * wx + j10 * wy
-        total[1] += j01 * wx + j11 * wy
-        total[2] += j02 * wx + j12 * wy
-        total[3] += wx
-        total[4] += wy
+        pinv = _pinv_entries(_jacobian_entries(phi, sx, sy, ax, ay))  # eqs. 8-9
+        for k in range(5):
+            total[k] += pinv[k][0] * vx + pinv[k][1] * vy
     count = float(np.count_nonzero(participants))
     out[:] = [v / count for v in total]
-    return out
-    rho_c = np.maximum(rho[acting], RHO_FLOOR_FRACTION * rho0_m)
-    magnitude = gain * (1.0 / rho_c - 1.0 / rho0_m) / (rho_c * rho_c)
-    d = dist[rows[acting], nearest[acting]]
-    safe_d = np.where(d > 0.0, d, 1.0)
-    gx = np.where(d > 0.0, dx[rows[acting], nearest[acting]] / safe_d, 1.0)
-    gy = np.where(d > 0.0, dy[rows[acting], nearest[acting]] / safe_d, 0.0)
-    vx = magnitude * gx
-    vy = magnitude * gy
-    # Eq. 8 for every acting robot: J = [M | I], M's columns d/dφ, d/ds_x, d/ds_y.
-    ax, ay = cx[acting], cy[acting]
-    j00 = -sin_p * sx * ax - cos_p * sy * ay
-    j01 = cos_p * ax
-    j02 = -sin_p * ay
-    j10 = cos_p * sx * ax - sin_p * sy * ay
-    j11 = sin_p * ax
-    j12 = cos_p * ay
-    # Eq. 9: J⁺ = Jᵀ (J Jᵀ)⁻¹, with det(J Jᵀ) ≥ 1.
-    a = j00 * j00 + j01 * j01 + j02 * j02 + 1.0
-    b = j00 * j10 + j01 * j11 + j02 * j12
-    c = j10 * j10 + j11 * j11 + j12 * j12 + 1.0
-    inv_det = 1.0 / (a * c - b * b)
-    wx = (c * vx - b * vy) * inv_det  # (J Jᵀ)⁻¹ v
-    wy = (a * vy - b * vx) * inv_det
-    count = float(np.count_nonzero(participants))
-    out[0] = float(np.sum(j00 * wx + j10 * wy)) / count
-    out[1] = float(np.sum(j01 * wx + j11 * wy)) / count
-    out[2] = float(np.sum(j02 * wx + j12 * wy)) / count
-    out[3] = float(np.sum(wx)) / count
-    out[4] = float(np.sum(wy)) / count
     return out

@@ -1,0 +1,50 @@
+"""Wiring shared by the command-line programs: network overrides and stop signals."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from collections.abc import Callable
+from types import FrameType
+
+from swarmform.config.network import NetworkConfig
+
+
+def add_network_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--mode`, `--connect`, `--listen`: override the config's [network] for this process."""
+    parser.add_argument("--mode", choices=["peer", "client"], default=None, help="Zenoh mode")
+    parser.add_argument("--connect", action="append", default=None, help="Zenoh connect endpoint")
+    parser.add_argument("--listen", action="append", default=None, help="Zenoh listen endpoint")
+
+
+def network_overrides(
+    net: NetworkConfig, mode: str | None, connect: list[str] | None, listen: list[str] | None
+) -> NetworkConfig:
+    """`net` with the given mode and endpoints replaced (None or empty: keep the config's)."""
+    changes: dict[str, object] = {}
+    if mode is not None:
+        changes["mode"] = mode
+    if connect:
+        changes["connect"] = list(connect)
+    if listen:
+        changes["listen"] = list(listen)
+    return net.model_copy(update=changes) if changes else net
+
+
+def network_from_args(net: NetworkConfig, args: argparse.Namespace) -> NetworkConfig:
+    return network_overrides(net, args.mode, args.connect, args.listen)
+
+
+def stop_on_signals(on_stop: Callable[[int], None] | None = None) -> threading.Event:
+    """An event set by SIGINT or SIGTERM (after calling `on_stop(signum)`), for clean exits."""
+    stop = threading.Event()
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        if on_stop is not None:
+            on_stop(signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
