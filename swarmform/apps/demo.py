@@ -22,22 +22,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from swarmform.apps import launcher
 
-    launch_args = argparse.Namespace(
-        config=args.scenario,
-        netem=args.netem,
-        duration=None,
-        out=args.out,
-        peer=False,
-        router_port=None,
-        router=None,
-        no_operator=False,
-        simvehicles=None,
-        autostart=False,
-        no_plots=False,
-        quiet=False,
-        seed=None,
-        settle=2.0,
-    )
+    # Parsed by the launcher's own parser, so the demo can never miss one of its options.
+    launch_parser = argparse.ArgumentParser(prog="swarmform launch")
+    launcher.add_arguments(launch_parser)
+    launch_argv = [str(args.scenario), "--out", str(args.out)]
+    if args.netem:
+        launch_argv += ["--netem", args.netem]
+    launch_args = launch_parser.parse_args(launch_argv)
     code = launcher.run(launch_args)
     metrics_path = args.out / "metrics.json"
     if metrics_path.exists():

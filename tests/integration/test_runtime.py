@@ -364,3 +364,19 @@ def test_sigint_stops_every_process_cleanly(tmp_path: Path) -> None:
     assert wait_for(lambda: processes_mentioning(str(config_path)) == [], 5.0)
     for log in ("uav1", "uav2", "uav3", "uav4"):
         assert "stopped after" in (out / "logs" / f"{log}.log").read_text()
+
+
+def test_demo_command_flies_and_says_where_the_figures_are(tmp_path: Path) -> None:
+    config_path = swarm_config(tmp_path, f"demo{free_port()}")
+    out = tmp_path / "demo"
+    result = subprocess.run(
+        swarmform("demo", "--scenario", str(config_path), "--out", str(out)),
+        capture_output=True,
+        text=True,
+        timeout=150,
+        cwd=ROOT,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"figures: {out / 'distances.png'}" in result.stdout
+    assert (out / "trajectories.png").stat().st_size > 10_000
+    assert metrics(out)["collisions"] == 0
