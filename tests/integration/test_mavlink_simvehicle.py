@@ -8,7 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 import numpy as np
@@ -19,6 +19,7 @@ from swarmform.vehicles.base import VehicleContext, VehicleEstimate
 from swarmform.vehicles.mavlink import MavlinkVehicle, open_mavlink_vehicle
 from swarmform.vehicles.mavlink.modes import PX4_AUTO_LAND, PX4_AUTO_LOITER
 from tests.conftest import free_port
+from tests.mavlink_helpers import spin
 
 pytestmark = pytest.mark.integration
 
@@ -79,24 +80,6 @@ def est(vehicle: MavlinkVehicle) -> VehicleEstimate:
     e = vehicle.estimate()
     assert e is not None
     return e
-
-
-def spin(
-    vehicle: MavlinkVehicle,
-    clock: WallClock,
-    until: Callable[[], bool],
-    timeout_s: float,
-    each: Callable[[], None] | None = None,
-) -> None:
-    deadline = clock.now_s() + timeout_s
-    while clock.now_s() < deadline:
-        vehicle.poll(clock.now_s())
-        if each is not None:
-            each()
-        if until():
-            return
-        clock.sleep_until(clock.now_s() + 0.02)
-    raise AssertionError(f"timed out; status={vehicle.status()} counters={vehicle.counters()}")
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])

@@ -11,7 +11,6 @@ import shutil
 import socket
 import subprocess
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ from swarmform.runtime.clock import WallClock
 from swarmform.vehicles.base import VehicleContext
 from swarmform.vehicles.mavlink import MavlinkVehicle, open_mavlink_vehicle
 from tests.conftest import free_port
+from tests.mavlink_helpers import spin
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
@@ -30,28 +30,10 @@ def _binary(env: str) -> str | None:
     return path if path and os.path.isfile(path) and os.access(path, os.X_OK) else None
 
 
-def _spin(
-    v: MavlinkVehicle,
-    clock: WallClock,
-    until: Callable[[], bool],
-    timeout_s: float,
-    each: Callable[[], None] | None = None,
-) -> None:
-    deadline = clock.now_s() + timeout_s
-    while clock.now_s() < deadline:
-        v.poll(clock.now_s())
-        if each is not None:
-            each()
-        if until():
-            return
-        clock.sleep_until(clock.now_s() + 0.05)
-    raise AssertionError(f"timed out: {v.status()} {v.counters()} {v.warnings()}")
-
-
 def _fly(v: MavlinkVehicle, clock: WallClock, ready_timeout_s: float) -> None:
-    _spin(v, clock, lambda: v.phase == "ready", ready_timeout_s)
+    spin(v, clock, lambda: v.phase == "ready", ready_timeout_s)
     v.takeoff(5.0)
-    _spin(v, clock, lambda: v.phase == "airborne", 60.0)
+    spin(v, clock, lambda: v.phase == "airborne", 60.0)
     start = v.estimate()
     assert start is not None and start.airborne
     goal = start.position_m + np.array([3.0, 2.0])
@@ -60,9 +42,9 @@ def _fly(v: MavlinkVehicle, clock: WallClock, ready_timeout_s: float) -> None:
         est = v.estimate()
         return est is not None and bool(np.linalg.norm(est.position_m - goal) < 0.5)
 
-    _spin(v, clock, near, 30.0, each=lambda: v.send_reference(goal, 5.0))
+    spin(v, clock, near, 30.0, each=lambda: v.send_reference(goal, 5.0))
     v.land()
-    _spin(v, clock, lambda: v.phase == "landed", 60.0)
+    spin(v, clock, lambda: v.phase == "landed", 60.0)
 
 
 def _ctx(clock: WallClock) -> VehicleContext:
