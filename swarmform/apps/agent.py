@@ -84,7 +84,6 @@ class AgentProcess:
         self.inbox = Inbox()
         self.netem = netem
         self.mode = "active" if (autostart or config.runtime.autostart) else "idle"
-        self.shape: str = config.swarm.shape or "custom"
         # Sequence numbers start from wall-clock milliseconds, so a restarted agent's states are
         # newer than anything its previous run sent.
         self.seq = seq_base
@@ -92,8 +91,6 @@ class AgentProcess:
         self.stats = TickStats(config.controller.dt_s)
         self.warnings: list[str] = []
         self._alive: dict[str, bool] = {}
-        self._last_output: TickOutput | None = None
-        self._last_estimate: VehicleEstimate | None = None
         self._operator_failsafe = False
         self._airborne_required = not isinstance(vehicle, SimVehicle)
         self._next_telemetry_s = 0.0
@@ -190,7 +187,6 @@ class AgentProcess:
             if shape in SHAPES:
                 base = core.make_shape(shape, self.planner.n, self.config.swarm.spacing_m)  # type: ignore[arg-type]
                 self.planner.set_shape(base)
-                self.shape = shape
                 LOG.info("%s: shape -> %s", self.agent_id, shape)
             else:
                 self._warn(f"unknown shape {shape!r} ignored")
@@ -219,12 +215,10 @@ class AgentProcess:
             covariance = np.asarray(agent_cfg.covariance_at(now_s), dtype=np.float64)
         else:
             covariance = estimate.covariance_m2
-            self._last_estimate = estimate
         airborne = estimate is not None and estimate.airborne
         flying = self.mode == "active" and (airborne or not self._airborne_required)
         rate = self.commands.current_rate(now_s) if flying else np.zeros(5)
         output = self.planner.tick(now_s, covariance, rate, active=flying)
-        self._last_output = output
         if flying or (self.mode in ("idle", "failsafe_hold") and airborne):
             self.vehicle.send_reference(output.reference_m, self.config.swarm.altitude_m)
         self._publish_state(now_s, estimate, output, covariance)
