@@ -111,6 +111,10 @@ class StepInput:
     eta_rate_cmd: FloatArray  # (5,) operator's parameter rate, applied directly
     obstacles: FloatArray  # (M,3) circles (x_m, y_m, radius_m)
     constraint_mask: BoolArray | None = None  # (N,) False: agent leaves every pair (lost)
+    # (N,2,2) each robot's own estimate covariance for the formation repulsion, when the
+    # caller inflated `covariances_m2` for stale data: staleness makes a neighbour's position
+    # uncertain relative to us (pair constraints), not the VRB point we plan for it.
+    repulsion_covariances_m2: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -411,7 +415,8 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
             np.ones(n, dtype=bool) if inp.constraint_mask is None else inp.constraint_mask.copy()
         )
         participants[i] = True
-        flat = cov.reshape(-1, 4)
+        own_cov = cov if inp.repulsion_covariances_m2 is None else inp.repulsion_covariances_m2
+        flat = own_cov.reshape(-1, 4)
         lam_all = 0.5 * (flat[:, 0] + flat[:, 3]) + np.sqrt(
             0.25 * (flat[:, 0] - flat[:, 3]) ** 2 + (0.5 * (flat[:, 1] + flat[:, 2])) ** 2
         )

@@ -180,6 +180,7 @@ class FormationAgent:
         mask = np.zeros(n, dtype=bool)
         covariances = self._default_cov.copy()
         covariances[self.index] = own_covariance_m2
+        reported = covariances.copy()  # as broadcast, before any staleness inflation
         constrained = np.ones(n, dtype=bool)
         extra_obstacles: list[tuple[float, float, float]] = []
         views: dict[str, NeighbourView] = {}
@@ -210,6 +211,7 @@ class FormationAgent:
             stale = age_s > self.stale_after_s
             lost = (not record.alive) or (not record.healthy) or age_s > self.lost_after_s
             covariances[j] = record.covariance_m2
+            reported[j] = record.covariance_m2
             if stale:
                 grow_m2 = (v_max * min(age_s, LOST_INFLATION_CAP_S)) ** 2
                 covariances[j, 0, 0] += grow_m2
@@ -252,6 +254,7 @@ class FormationAgent:
                 eta_rate_cmd=np.asarray(eta_rate_cmd, dtype=np.float64),
                 obstacles=obstacles,
                 constraint_mask=constrained,
+                repulsion_covariances_m2=reported,
             ),
         )
         self.eta = result.eta

@@ -57,6 +57,8 @@ def test_four_agent_processes_fly_the_corridor_like_the_simulator(tmp_path: Path
 def test_lossy_delayed_links_still_converge_without_collisions(tmp_path: Path) -> None:
     config_path = swarm_config(tmp_path, f"lossy{free_port()}")
     config = config_path.read_text(encoding="utf-8")
+    # Open space: the links are under test, not the corridor (obstacle rows removed).
+    config = config[: config.index("[[obstacle_rows]]")] + config[config.index("[scenario]") :]
     script_start = config.index("[[scenario.step]]")
     # Translate, shrink, then hold still: the copies of η must agree again once it stops.
     config_path.write_text(
