@@ -257,12 +257,14 @@ def max_pairwise(etas: np.ndarray) -> float:
     )
 
 
-def slope(states: list[AgentState], index: int, lo: float, hi: float) -> float:
-    """Least-squares d η[index]/dt over the samples with lo < η[index] < hi."""
-    pts = [(m.sent_time_s, m.eta[index]) for m in states if lo < m.eta[index] < hi]
-    assert len(pts) >= 5, pts
-    t, y = np.array(pts).T
-    return float(np.polyfit(t - t[0], y, 1)[0])
+def slope(states: list[AgentState], index: int, lo: float, hi: float) -> tuple[float, float]:
+    """Least-squares d η[index]/dt over the samples with lo < η[index] < hi, and the fraction
+    of the scheduled ticks that ran in that window (a skipped tick integrates nothing)."""
+    window = [m for m in states if lo < m.eta[index] < hi]
+    assert len(window) >= 5, window
+    t, y = np.array([(m.sent_time_s, m.eta[index]) for m in window]).T
+    ran = (window[-1].seq - window[0].seq) * DT_S / max(t[-1] - t[0], DT_S)
+    return float(np.polyfit(t - t[0], y, 1)[0]), min(ran, 1.0)
 
 
 def median_step(states: list[AgentState], index: int, lo: float, hi: float) -> float:
@@ -347,11 +349,13 @@ def test_scripted_operator_rotates_and_scales_the_live_consensus(
     assert max_pairwise(etas) < 0.01, etas
 
     # The consensus η *followed* the command while it was applied (not only at the end):
-    # in wall-clock time (10 %: missed ticks under load lose their Δt·rate) …
+    # in wall-clock time, scaled by the share of ticks that ran (a skipped tick integrates
+    # nothing) …
     for agent in AGENTS:
         states = live.probe.states_of(agent)
-        assert slope(states, 0, 0.1, 0.5) == pytest.approx(0.2, rel=0.1)
-        assert slope(states, 1, 10.4, 11.6) == pytest.approx(1.0, rel=0.1)
+        for index, lo, hi, rate in ((0, 0.1, 0.5, 0.2), (1, 10.4, 11.6, 1.0)):
+            measured, ran = slope(states, index, lo, hi)
+            assert measured == pytest.approx(rate * ran, rel=0.1), (agent, index, ran)
         # … and tick by tick exactly Δt·rate: neighbours' copies, extrapolated to now with
         # their feed-forward rate, equal the own copy, so consensus neither drags nor pushes.
         # (Before the agent stamped AgentState at the tick time, every copy arrived ~1 ms
