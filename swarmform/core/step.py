@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from scipy.special import ndtr
 
 from swarmform.core.apf import repulsion, repulsion_all
-from swarmform.core.chance import lambda_max_scalar
+from swarmform.core.chance import lambda_max_2x2, lambda_max_scalar
 from swarmform.core.consensus import consensus_term
 from swarmform.core.formation import Formation, PairSet
 from swarmform.core.limits import speed_factor
@@ -417,13 +417,9 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
         participants[i] = True
         own_cov = cov if inp.repulsion_covariances_m2 is None else inp.repulsion_covariances_m2
         flat = own_cov.reshape(-1, 4)
-        lam_all = 0.5 * (flat[:, 0] + flat[:, 3]) + np.sqrt(
-            0.25 * (flat[:, 0] - flat[:, 3]) ** 2 + (0.5 * (flat[:, 1] + flat[:, 2])) ** 2
-        )
+        lam_all = lambda_max_2x2(flat[:, 0], 0.5 * (flat[:, 1] + flat[:, 2]), flat[:, 3])
         inflation_all = (
-            formation.radii_m
-            + params.obstacle_clearance_m
-            + params.xi * np.sqrt(np.maximum(lam_all, 0.0))
+            formation.radii_m + params.obstacle_clearance_m + params.xi * np.sqrt(lam_all)
         )
         rep = repulsion_all(
             eta,

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from swarmform.config.models import SwarmformConfig
+from swarmform.core.chance import lambda_max_2x2, required_distance_m
 from swarmform.io.trace import Trace
 
 FloatArray = NDArray[np.float64]
@@ -45,13 +46,21 @@ def _pair_indices(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return upper[0], upper[1]
 
 
-def largest_eigenvalue_2x2(cov: FloatArray) -> FloatArray:
-    """Largest eigenvalue of symmetric 2x2 matrices, closed form; `cov` (...,2,2)."""
-    a = cov[..., 0, 0]
-    d = cov[..., 1, 1]
-    b = 0.5 * (cov[..., 0, 1] + cov[..., 1, 0])
-    result: FloatArray = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b)
-    return result
+def chance_bound_m(
+    covariance_m2: FloatArray, radii_m: FloatArray, config: SwarmformConfig
+) -> FloatArray:
+    """Eq. 21's required distance ``r_i + r_j + ε + ξ√λ_ij`` for every pair i < j, per frame.
+
+    `covariance_m2` is (T,N,2,2); the result is (T,P) in `np.triu_indices` pair order.
+    """
+    ia, ib = _pair_indices(radii_m.shape[0])
+    pair = covariance_m2[:, ia] + covariance_m2[:, ib]
+    lam = lambda_max_2x2(
+        pair[..., 0, 0], 0.5 * (pair[..., 0, 1] + pair[..., 1, 0]), pair[..., 1, 1]
+    )
+    return required_distance_m(
+        radii_m[ia] + radii_m[ib], config.controller.clearance_m, config.controller.resolved_xi, lam
+    )
 
 
 def compute_metrics(
@@ -65,7 +74,6 @@ def compute_metrics(
     n = len(trace.agent_ids)
     radii = np.array([config.swarm.agent(i).radius_m for i in trace.agent_ids])
     eps_m = config.controller.clearance_m
-    xi = config.controller.resolved_xi
     ia, ib = _pair_indices(n)
     metrics: dict[str, Any] = {
         "agents": n,
@@ -92,9 +100,7 @@ def compute_metrics(
     ref = data["reference_m"]
     ref_delta = ref[:, ia, :] - ref[:, ib, :]
     ref_distance_m = np.hypot(ref_delta[..., 0], ref_delta[..., 1])
-    cov = data["covariance_m2"]
-    lam = largest_eigenvalue_2x2(cov[:, ia] + cov[:, ib])
-    bound_m = contact_m + eps_m + xi * np.sqrt(np.maximum(lam, 0.0))
+    bound_m = chance_bound_m(data["covariance_m2"], radii, config)
     metrics["min_ref_bound_margin_m"] = float(np.min(ref_distance_m - bound_m))
 
     errors = consensus_errors(data["etas"])

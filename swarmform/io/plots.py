@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.patches import Circle
 
 from swarmform.config.models import ETA_FIELDS, SwarmformConfig
-from swarmform.io.metrics import largest_eigenvalue_2x2
+from swarmform.io.metrics import chance_bound_m
 from swarmform.io.trace import Trace
 
 
@@ -50,13 +50,7 @@ def write_plots(trace: Trace, config: SwarmformConfig, out_dir: Path) -> list[Pa
 
     ia, ib = np.triu_indices(n, k=1)
     radii = np.array([config.swarm.agent(i).radius_m for i in ids])
-    cov = data["covariance_m2"]
-    bound_m = (
-        radii[ia]
-        + radii[ib]
-        + config.controller.clearance_m
-        + config.controller.resolved_xi * np.sqrt(largest_eigenvalue_2x2(cov[:, ia] + cov[:, ib]))
-    )
+    bound_m = chance_bound_m(data["covariance_m2"], radii, config)
     delta = positions[:, ia, :] - positions[:, ib, :]
     distance_m = np.hypot(delta[..., 0], delta[..., 1])
     fig, ax = plt.subplots(figsize=(9, 5))

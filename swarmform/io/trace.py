@@ -33,6 +33,7 @@ class TraceArrays(TypedDict):
     projection_acted: BoolArray
     infeasible: BoolArray
 
+
 TRACE_COLUMNS = (
     "t_s",
     "id",

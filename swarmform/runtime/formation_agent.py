@@ -28,11 +28,20 @@ from numpy.typing import NDArray
 
 from swarmform import core
 from swarmform.config.models import SwarmformConfig
+from swarmform.core import chance as core_chance
 
 FloatArray = NDArray[np.float64]
 
 LOST_INFLATION_CAP_S = 5.0
 """A lost neighbour's obstacle stops growing after this long: it is not following anyone."""
+
+
+def _lambda_max(covariance_m2: FloatArray) -> float:
+    """Largest eigenvalue of a symmetric 2x2 covariance (eq. 45's λ_max)."""
+    c = covariance_m2
+    return core_chance.lambda_max_scalar(
+        float(c[0, 0]), 0.5 * float(c[0, 1] + c[1, 0]), float(c[1, 1])
+    )
 
 
 @dataclass
@@ -199,7 +208,7 @@ class FormationAgent:
                 etas[j] = self.eta
                 constrained[j] = False
                 start = self._start_positions[j]
-                spread_m = self.params.xi * math.sqrt(float(np.linalg.eigvalsh(covariances[j])[-1]))
+                spread_m = self.params.xi * math.sqrt(_lambda_max(covariances[j]))
                 extra_obstacles.append(
                     (float(start[0]), float(start[1]), float(self.formation.radii_m[j]) + spread_m)
                 )
@@ -224,7 +233,7 @@ class FormationAgent:
             etas[j] = record.eta + lead_s * record.eta_rate
             if lost:
                 constrained[j] = False
-                spread_m = self.params.xi * math.sqrt(float(np.linalg.eigvalsh(covariance)[-1]))
+                spread_m = self.params.xi * math.sqrt(_lambda_max(covariance))
                 extra_obstacles.append(
                     (
                         float(record.position_m[0]),
