@@ -55,7 +55,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"swarmform {name}", description=help_text)
     module.add_arguments(parser)
     parsed = parser.parse_args(args[1:])
-    code: int = module.run(parsed)
+    from swarmform.config import ConfigError
+
+    try:
+        code: int = module.run(parsed)
+    except ConfigError as error:
+        # Every command loads a config; its errors already name the file and the field.
+        print(f"swarmform {name}: {error}", file=sys.stderr)
+        return 2
     return code
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import IO
 
 from swarmform.apps.common import stop_on_signals
-from swarmform.config import ConfigError, SwarmformConfig, load_config
+from swarmform.config import SwarmformConfig, load_config
 
 PR_SET_PDEATHSIG = 1
 
@@ -170,11 +170,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        config = load_config(args.config)
-    except ConfigError as error:
-        print(f"swarmform launch: {error}", file=sys.stderr)
-        return 2
+    config = load_config(args.config)
     out_dir: Path = args.out
     out_dir.mkdir(parents=True, exist_ok=True)
     group = ProcessGroup(out_dir / "logs")

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from swarmform.apps.common import add_network_arguments, network_from_args, stop_on_signals
-from swarmform.config import ConfigError, SwarmformConfig, load_config
+from swarmform.config import SwarmformConfig, load_config
 from swarmform.io.metrics import compute_metrics
 from swarmform.io.trace import Trace
 from swarmform.runtime.clock import Clock, WallClock
@@ -246,11 +246,7 @@ def run(args: argparse.Namespace) -> int:
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),
         format="%(asctime)s monitor %(levelname)s %(message)s",
     )
-    try:
-        config = load_config(args.config)
-    except ConfigError as error:
-        print(f"swarmform monitor: {error}", file=sys.stderr)
-        return 2
+    config = load_config(args.config)
     net = network_from_args(config.network, args)
     stop = stop_on_signals()
     clock = WallClock()

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from swarmform.apps.common import add_network_arguments, network_from_args, stop_on_signals
-from swarmform.config import ConfigError, load_config
+from swarmform.config import load_config
 
 LOG = logging.getLogger("swarmform.record")
 
@@ -36,11 +36,7 @@ def run(args: argparse.Namespace) -> int:
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),
         format="%(asctime)s record %(levelname)s %(message)s",
     )
-    try:
-        config = load_config(args.config)
-    except ConfigError as error:
-        print(f"swarmform record: {error}", file=sys.stderr)
-        return 2
+    config = load_config(args.config)
     net = network_from_args(config.network, args)
     stop = stop_on_signals()
     # The edge of the system: the recorder stamps log times with the host's clocks.

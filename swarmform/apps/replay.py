@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from swarmform.apps.common import add_network_arguments, network_from_args, stop_on_signals
-from swarmform.config import ConfigError, load_config
+from swarmform.config import load_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,11 +29,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.recording.exists():
         print(f"swarmform replay: {args.recording}: no such file", file=sys.stderr)
         return 2
-    try:
-        base = load_config(args.config).network if args.config else NetworkConfig()
-    except ConfigError as error:
-        print(f"swarmform replay: {error}", file=sys.stderr)
-        return 2
+    base = load_config(args.config).network if args.config else NetworkConfig()
     net = network_from_args(base, args)
     stop = stop_on_signals()
     try:

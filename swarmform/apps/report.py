@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from swarmform.config import ConfigError, load_config
+from swarmform.config import load_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,11 +35,7 @@ def run(args: argparse.Namespace) -> int:
             print("swarmform report: give --config (the recording names none)", file=sys.stderr)
             return 2
         config_path = Path(stored)
-    try:
-        config = load_config(config_path)
-    except ConfigError as error:
-        print(f"swarmform report: {error}", file=sys.stderr)
-        return 2
+    config = load_config(config_path)
     metrics = report_recording(args.recording, config, args.out, plots=not args.no_plots)
     print(
         f"wrote {args.out}/: {metrics.get('steps', 0)} frames,"

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-from swarmform.config import ConfigError, load_config
+from swarmform.config import load_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,11 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from swarmform.sim import run_scenario
 
-    try:
-        config = load_config(args.scenario)
-    except ConfigError as error:
-        print(f"swarmform sim: {error}", file=sys.stderr)
-        return 2
+    config = load_config(args.scenario)
     result = run_scenario(config, out_dir=args.out, plots=not args.no_plots, seed=args.seed)
     m = result.metrics
     summary = {

@@ -151,3 +151,17 @@ def test_unsorted_schedule_is_rejected() -> None:
         '[{ at_s = 5.0, sigma_m = 0.3 }, { at_s = 1.0, sigma_m = 0.2 }]',
     )
     assert "sorted" in _error(text)
+
+
+@pytest.mark.parametrize("command", ["sim", "monitor", "launch"])
+def test_commands_report_a_bad_config_and_exit_2(
+    command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarmform.apps.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(MINIMAL + "\n[controller]\nrate_hzz = 10\n", encoding="utf-8")
+    argv = [command, str(bad)] if command != "monitor" else [command, "--config", str(bad)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"swarmform {command}: {bad}: controller.rate_hzz" in err
