@@ -21,6 +21,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from swarmform.core.real import floats
 from swarmform.core.transform import _jacobian_entries, _pinv_entries
 
 FloatArray = NDArray[np.float64]
@@ -112,7 +113,7 @@ def repulsion_all(
     out = np.zeros(5)
     if obstacles_m.shape[0] == 0 or not bool(np.any(participants)):
         return out
-    phi, sx, sy, tx, ty = (float(v) for v in eta)
+    phi, sx, sy, tx, ty = floats(eta)
     cos_p, sin_p = math.cos(phi), math.sin(phi)
     cx = base_m[:, 0]
     cy = base_m[:, 1]

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from swarmform.core.real import floats
 from swarmform.core.transform import _jacobian_entries
 
 FloatArray = NDArray[np.float64]
@@ -62,7 +63,7 @@ def limit_speed(
     """
     jac = _jacobian_entries(float(eta[0]), float(eta[1]), float(eta[2]),
                             float(c_i[0]), float(c_i[1]))
-    r = tuple(float(v) for v in eta_rate[:5])
+    r = floats(eta_rate[:5])
     beta = speed_factor(jac, (r[0], r[1], r[2], r[3], r[4]), v_max_m_s)
     out: FloatArray = np.asarray(eta_rate, dtype=np.float64) * beta
     return out, beta < 1.0
@@ -82,13 +83,13 @@ def max_displacement_m(
 ) -> float:
     """``max_k ||q_k(eta + step; c'_k) - q_k(eta; c_k)||`` (eq. 2) over the rows of the
     (K,2) ``base_new_m`` (c') and ``base_old_m`` (c)."""
-    phi, sx, sy, _tx, _ty = (float(v) for v in eta)
-    dphi, dsx, dsy, dtx, dty = (float(v) for v in step)
+    phi, sx, sy, _tx, _ty = floats(eta)
+    dphi, dsx, dsy, dtx, dty = floats(step)
     a0, a1, a2, a3 = _matrix(phi, sx, sy)
     b0, b1, b2, b3 = _matrix(phi + dphi, sx + dsx, sy + dsy)
     if base_new_m.shape[0] == 1:
-        nx, ny = float(base_new_m[0, 0]), float(base_new_m[0, 1])
-        ox, oy = float(base_old_m[0, 0]), float(base_old_m[0, 1])
+        nx, ny = floats(base_new_m[0])
+        ox, oy = floats(base_old_m[0])
         dx = b0 * nx + b1 * ny + dtx - (a0 * ox + a1 * oy)
         dy = b2 * nx + b3 * ny + dty - (a2 * ox + a3 * oy)
         return math.hypot(dx, dy)
@@ -121,7 +122,7 @@ def displacement_factor(
         return 1.0
     if not math.isfinite(moved):
         moved = math.inf
-    s = tuple(float(v) for v in step)
+    s = floats(step)
 
     def fits(alpha: float) -> bool:
         scaled = tuple(alpha * v for v in s)

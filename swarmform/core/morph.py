@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from swarmform.core.formation import PairSet
+from swarmform.core.real import floats
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -172,7 +173,7 @@ def base_of_positions(eta: FloatArray, positions_m: FloatArray) -> FloatArray:
     ``positions_m`` (N,2): the start of a planned join (module docstring, step 4). It is not
     centred in general (eq. 5 holds again at the end of the join): at tau = 0 every reference
     is exactly where its drone is, with eta untouched."""
-    phi, sx, sy, tx, ty = (float(v) for v in eta[:5])
+    phi, sx, sy, tx, ty = floats(eta[:5])
     cos_p, sin_p = math.cos(phi), math.sin(phi)
     dx = positions_m[:, 0] - tx
     dy = positions_m[:, 1] - ty

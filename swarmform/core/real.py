@@ -9,6 +9,7 @@ vectorised evaluation over many are the same definition, not two copies of it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TypeVar
 
 import numpy as np
@@ -40,3 +41,12 @@ def non_negative(x: Real) -> Real:
         out: Real = np.fmax(x, 0.0)
         return out
     return x if x > 0.0 else 0.0
+
+
+def floats(values: FloatArray | Sequence[float]) -> list[float]:
+    """The entries of a vector as Python floats, for the scalar formulas: a float64 array's
+    ``tolist`` (one call) instead of indexing numpy scalars one by one (~10x slower)."""
+    if isinstance(values, np.ndarray) and values.dtype == np.float64:
+        out: list[float] = values.tolist()
+        return out
+    return [float(v) for v in values]

@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from swarmform.core.real import floats
+
 FloatArray = NDArray[np.float64]
 Eta = NDArray[np.float64]  # (5,): (phi_rad, s_x, s_y, t_x_m, t_y_m), eq. 4
 
@@ -39,9 +41,10 @@ def wrap_angles(angles_rad: FloatArray) -> FloatArray:
 
 def vrb_position(eta: FloatArray, c_i: FloatArray) -> FloatArray:
     """Eq. 2: ``q_i = R(phi) S c_i + t`` for one base coordinate ``c_i`` (2,)."""
-    phi, sx, sy, tx, ty = (float(v) for v in eta[:ETA_SIZE])
-    x = sx * float(c_i[0])
-    y = sy * float(c_i[1])
+    phi, sx, sy, tx, ty = floats(eta[:ETA_SIZE])
+    cx, cy = floats(c_i[:2])
+    x = sx * cx
+    y = sy * cy
     cos_p = math.cos(phi)
     sin_p = math.sin(phi)
     return np.array([cos_p * x - sin_p * y + tx, sin_p * x + cos_p * y + ty])
@@ -49,7 +52,7 @@ def vrb_position(eta: FloatArray, c_i: FloatArray) -> FloatArray:
 
 def vrb_positions(eta: FloatArray, base_m: FloatArray) -> FloatArray:
     """Eq. 2 for every row of ``base_m`` (N,2); returns (N,2) VRB positions in metres."""
-    phi, sx, sy, tx, ty = (float(v) for v in eta[:ETA_SIZE])
+    phi, sx, sy, tx, ty = floats(eta[:ETA_SIZE])
     cos_p = math.cos(phi)
     sin_p = math.sin(phi)
     # rows of M = R S, so q = base @ M^T + t

@@ -56,6 +56,7 @@ every stale copy inflated by v_max·age), for comparison.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -98,10 +99,8 @@ REJECT_REASONS = (
 
 def _lambda_max(covariance_m2: FloatArray) -> float:
     """Largest eigenvalue of a symmetric 2x2 covariance (eq. 45's λ_max)."""
-    c = covariance_m2
-    return core_chance.lambda_max_scalar(
-        float(c[0, 0]), 0.5 * float(c[0, 1] + c[1, 0]), float(c[1, 1])
-    )
+    xx, xy, yx, yy = covariance_m2.ravel().tolist()
+    return core_chance.lambda_max_scalar(xx, 0.5 * (xy + yx), yy)
 
 
 class CommandHistory:
@@ -145,10 +144,18 @@ class CommandHistory:
                 np.asarray(self._integrals),
             )
         times, all_rates, integrals = self._arrays
-        k = np.clip(np.searchsorted(times, t_s, side="right") - 1, 0, len(times) - 1)
+        # searchsorted gives 0..len, so only the lower end needs clamping
+        k = np.maximum(np.searchsorted(times, t_s, side="right") - 1, 0)
         rates = all_rates[k]
         since_s = np.maximum(t_s - times[k], 0.0)[:, None]
         return integrals[k] + since_s * rates, rates
+
+    def _at_one(self, t_s: float) -> tuple[FloatArray, FloatArray]:
+        """`_at` for one time, without building arrays (a neighbour's state asks for one)."""
+        times = self._times_s
+        k = max(bisect.bisect_right(times, t_s) - 1, 0)
+        since_s = max(t_s - times[k], 0.0)
+        return self._integrals[k] + since_s * self._rates[k], self._rates[k]
 
     def change(self, from_s: FloatArray, to_s: float) -> FloatArray:
         """(M,5) `∫_{from}^{to} (cmd(t) − cmd(from)) dt` for each of the M start times."""
@@ -156,8 +163,18 @@ class CommandHistory:
             return np.zeros((len(from_s), 5))
         start = np.minimum(np.asarray(from_s, dtype=np.float64), to_s)
         i_from, c_from = self._at(start)
-        i_to, _ = self._at(np.array([to_s]))
+        i_to, _ = self._at_one(to_s)
         out: FloatArray = i_to - i_from - (to_s - start)[:, None] * c_from
+        return out
+
+    def change_one(self, from_s: float, to_s: float) -> FloatArray:
+        """`change` for one start time: (5,)."""
+        if not self._times_s:
+            return np.zeros(5)
+        start = min(from_s, to_s)
+        i_from, c_from = self._at_one(start)
+        i_to, _ = self._at_one(to_s)
+        out: FloatArray = i_to - i_from - (to_s - start) * c_from
         return out
 
 
@@ -347,7 +364,7 @@ class FormationAgent:
                     if self.age_from_sent
                     else (self._nb_received_s[j], received_at_s)
                 )
-                predicted = predicted + self._commands.change(np.array([from_s]), to_s)[0]
+                predicted = predicted + self._commands.change_one(from_s, to_s)
             miss_m = math.dist(slot_m, core.vrb_position(predicted, c_j))
             weight = 1.0 - math.exp(-(received_at_s - self._nb_received_s[j]) / PREDICTION_MEMORY_S)
             rate_m_s = miss_m / max(span_s, self.params.dt_s)
