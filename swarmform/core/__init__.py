@@ -40,6 +40,7 @@ from swarmform.core.transform import (
     right_pseudo_inverse,
     vrb_position,
     vrb_positions,
+    vrb_xy,
 )
 
 __all__ = [
@@ -62,5 +63,6 @@ __all__ = [
     "step",
     "vrb_position",
     "vrb_positions",
+    "vrb_xy",
     "xi_from_p_coll",
 ]

@@ -9,6 +9,7 @@ whole computation.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,15 +40,21 @@ def wrap_angles(angles_rad: FloatArray) -> FloatArray:
     return out
 
 
-def vrb_position(eta: FloatArray, c_i: FloatArray) -> FloatArray:
-    """Eq. 2: ``q_i = R(phi) S c_i + t`` for one base coordinate ``c_i`` (2,)."""
-    phi, sx, sy, tx, ty = floats(eta[:ETA_SIZE])
-    cx, cy = floats(c_i[:2])
+def vrb_xy(eta: Sequence[float], cx: float, cy: float) -> tuple[float, float]:
+    """Eq. 2: ``q_i = R(phi) S c_i + t`` on Python floats, for ``eta`` (5 floats) and the
+    base coordinate ``c_i = (cx, cy)``."""
+    phi, sx, sy, tx, ty = eta[:ETA_SIZE]
     x = sx * cx
     y = sy * cy
     cos_p = math.cos(phi)
     sin_p = math.sin(phi)
-    return np.array([cos_p * x - sin_p * y + tx, sin_p * x + cos_p * y + ty])
+    return cos_p * x - sin_p * y + tx, sin_p * x + cos_p * y + ty
+
+
+def vrb_position(eta: FloatArray, c_i: FloatArray) -> FloatArray:
+    """Eq. 2 (:func:`vrb_xy`) for one base coordinate ``c_i`` (2,), as an array."""
+    cx, cy = floats(c_i[:2])
+    return np.array(vrb_xy(floats(eta[:ETA_SIZE]), cx, cy))
 
 
 def vrb_positions(eta: FloatArray, base_m: FloatArray) -> FloatArray:

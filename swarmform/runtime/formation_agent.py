@@ -68,6 +68,7 @@ from numpy.typing import NDArray
 from swarmform import core
 from swarmform.config.models import RuntimeConfig, SwarmformConfig
 from swarmform.core import chance as core_chance
+from swarmform.core import real as core_real
 from swarmform.runtime.safety import PlannerSafety, SafetyReport, guard_neighbours
 
 FloatArray = NDArray[np.float64]
@@ -117,8 +118,10 @@ class CommandHistory:
     def __init__(self, span_s: float) -> None:
         self._span_s = span_s
         self._times_s: list[float] = []
-        self._rates: list[FloatArray] = []
-        self._integrals: list[FloatArray] = []  # ∫ cmd from the first entry to each entry
+        # Python floats: a neighbour's state asks for one time, and numpy's per-call overhead
+        # on five numbers is most of such a query.
+        self._rates: list[list[float]] = []
+        self._integrals: list[list[float]] = []  # ∫ cmd from the first entry to each entry
         self._arrays: tuple[FloatArray, FloatArray, FloatArray] | None = None
 
     def append(self, t_s: float, rate: FloatArray) -> None:
@@ -127,11 +130,13 @@ class CommandHistory:
         self._arrays = None
         if self._times_s:
             step_s = t_s - self._times_s[-1]
-            self._integrals.append(self._integrals[-1] + step_s * self._rates[-1])
+            self._integrals.append(
+                [i + step_s * r for i, r in zip(self._integrals[-1], self._rates[-1], strict=True)]
+            )
         else:
-            self._integrals.append(np.zeros(5))
+            self._integrals.append([0.0] * 5)
         self._times_s.append(t_s)
-        self._rates.append(np.array(rate, dtype=np.float64))
+        self._rates.append(core_real.floats(np.asarray(rate, dtype=np.float64).reshape(5)))
         while len(self._times_s) > 2 and self._times_s[1] < t_s - self._span_s:
             del self._times_s[0], self._rates[0], self._integrals[0]
 
@@ -150,12 +155,13 @@ class CommandHistory:
         since_s = np.maximum(t_s - times[k], 0.0)[:, None]
         return integrals[k] + since_s * rates, rates
 
-    def _at_one(self, t_s: float) -> tuple[FloatArray, FloatArray]:
-        """`_at` for one time, without building arrays (a neighbour's state asks for one)."""
+    def _at_one(self, t_s: float) -> tuple[list[float], list[float]]:
+        """`_at` for one time."""
         times = self._times_s
         k = max(bisect.bisect_right(times, t_s) - 1, 0)
         since_s = max(t_s - times[k], 0.0)
-        return self._integrals[k] + since_s * self._rates[k], self._rates[k]
+        rates = self._rates[k]
+        return [i + since_s * r for i, r in zip(self._integrals[k], rates, strict=True)], rates
 
     def change(self, from_s: FloatArray, to_s: float) -> FloatArray:
         """(M,5) `∫_{from}^{to} (cmd(t) − cmd(from)) dt` for each of the M start times."""
@@ -163,19 +169,19 @@ class CommandHistory:
             return np.zeros((len(from_s), 5))
         start = np.minimum(np.asarray(from_s, dtype=np.float64), to_s)
         i_from, c_from = self._at(start)
-        i_to, _ = self._at_one(to_s)
+        i_to = np.array(self._at_one(to_s)[0])
         out: FloatArray = i_to - i_from - (to_s - start)[:, None] * c_from
         return out
 
-    def change_one(self, from_s: float, to_s: float) -> FloatArray:
-        """`change` for one start time: (5,)."""
+    def change_one(self, from_s: float, to_s: float) -> list[float]:
+        """`change` for one start time: 5 floats."""
         if not self._times_s:
-            return np.zeros(5)
+            return [0.0] * 5
         start = min(from_s, to_s)
         i_from, c_from = self._at_one(start)
         i_to, _ = self._at_one(to_s)
-        out: FloatArray = i_to - i_from - (to_s - start) * c_from
-        return out
+        span_s = to_s - start
+        return [a - b - span_s * c for a, b, c in zip(i_to, i_from, c_from, strict=True)]
 
 
 class Freshness(NamedTuple):
@@ -331,14 +337,15 @@ class FormationAgent:
         if flowing and offset_s < self._nb_offset_s[j] - margin_s:
             return self._reject("future_time")
         values = np.asarray(eta, dtype=np.float64)
+        e = values.tolist()
         low, high = self.limits.scale_range
-        if not (low <= values[1] <= high and low <= values[2] <= high):
+        if not (low <= e[1] <= high and low <= e[2] <= high):
             return self._reject("scale_range")
         t_max = self.limits.translation_max_m
-        if abs(values[3]) > t_max or abs(values[4]) > t_max:
+        if abs(e[3]) > t_max or abs(e[4]) > t_max:
             return self._reject("translation_range")
-        c_j = self.formation.base_m[j]
-        slot_m = core.vrb_position(values, c_j)
+        cx, cy = self.formation.base_m[j].tolist()
+        slot_m = core.vrb_xy(e, cx, cy)
         if flowing:
             # Its own slot moves at most v_max (eqs. 39–40); its time may not run faster than
             # ours, so the elapsed time is bounded by the arrival times as well.
@@ -346,7 +353,8 @@ class FormationAgent:
                 sent_s - self._nb_sent_s[j],
                 received_at_s - self._nb_received_s[j] + margin_s,
             )
-            previous_m = core.vrb_position(self._nb_eta[j], c_j)
+            eta_prev = self._nb_eta[j].tolist()
+            previous_m = core.vrb_xy(eta_prev, cx, cy)
             reach_m = (
                 self.limits.speed_margin * self.params.v_max_m_s * elapsed_s
                 + self.limits.jump_slack_m
@@ -355,7 +363,10 @@ class FormationAgent:
                 return self._reject("eta_jump")
             # How far the previous copy, extrapolated with its feed-forward rate, missed.
             span_s = sent_s - self._nb_sent_s[j]
-            predicted = self._nb_eta[j] + span_s * self._nb_eta_rate[j]
+            predicted = [
+                p + span_s * r
+                for p, r in zip(eta_prev, self._nb_eta_rate[j].tolist(), strict=True)
+            ]
             if self.by_prediction:
                 # The command change between the two copies (send times on a shared clock,
                 # else arrival times: `neighbour_age_from`).
@@ -364,8 +375,9 @@ class FormationAgent:
                     if self.age_from_sent
                     else (self._nb_received_s[j], received_at_s)
                 )
-                predicted = predicted + self._commands.change_one(from_s, to_s)
-            miss_m = math.dist(slot_m, core.vrb_position(predicted, c_j))
+                change = self._commands.change_one(from_s, to_s)
+                predicted = [p + c for p, c in zip(predicted, change, strict=True)]
+            miss_m = math.dist(slot_m, core.vrb_xy(predicted, cx, cy))
             weight = 1.0 - math.exp(-(received_at_s - self._nb_received_s[j]) / PREDICTION_MEMORY_S)
             rate_m_s = miss_m / max(span_s, self.params.dt_s)
             self._nb_error_var[j] += weight * (rate_m_s * rate_m_s - self._nb_error_var[j])

@@ -234,7 +234,7 @@ class AgentNode:
         self._refused_seen = 0
         self.takeover: str | None = None
         """Why the vehicle's autopilot flies the drone on its own, or None (module doc)."""
-        self._positions_m: dict[str, FloatArray] = {}
+        self._positions_m: dict[str, tuple[float, float]] = {}
         """Every healthy neighbour's latest reported position (real ones): a join's start."""
         self._was_flying = False
         self.joins = 0
@@ -437,7 +437,7 @@ class AgentNode:
                 reference_m=msg.reference_m,
             )
             if msg.position_valid and msg.healthy:
-                self._positions_m[msg.sender_id] = np.array(msg.position_m, dtype=np.float64)
+                self._positions_m[msg.sender_id] = msg.position_m
             else:  # not flying with us (no estimate, taken over): not part of a join
                 self._positions_m.pop(msg.sender_id, None)
         for agent_id, alive in liveliness:
