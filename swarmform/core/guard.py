@@ -77,6 +77,7 @@ from numpy.typing import NDArray
 
 from swarmform.core.chance import lambda_max, pair_covariance, required_distance_m
 from swarmform.core.projection import project_exact_rows
+from swarmform.core.real import Real
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -121,10 +122,13 @@ class GuardResult(NamedTuple):
     min_slack_m: float
 
 
-def unseen_motion_m(age_s: FloatArray, dt_s: float, v_max_m_s: float) -> FloatArray:
-    """``e_j`` of row 1: 0 up to 1.5 ticks of age, then ``v_max (a_j - dt/2)``."""
-    out: FloatArray = np.where(age_s > 1.5 * dt_s, v_max_m_s * (age_s - 0.5 * dt_s), 0.0)
-    return out
+def unseen_motion_m(age_s: Real, dt_s: float, v_max_m_s: float) -> Real:
+    """``e_j`` of row 1: 0 up to 1.5 ticks of age, then ``v_max (a_j - dt/2)``; floats or
+    arrays (:mod:`swarmform.core.real`)."""
+    if isinstance(age_s, np.ndarray):
+        out: Real = np.where(age_s > 1.5 * dt_s, v_max_m_s * (age_s - 0.5 * dt_s), 0.0)
+        return out
+    return v_max_m_s * (age_s - 0.5 * dt_s) if age_s > 1.5 * dt_s else 0.0
 
 
 def quiet_condition(min_chance_term_m: float, params: GuardParams, tol_m: float = 1e-6) -> bool:
@@ -246,7 +250,7 @@ def provably_clear(
             zip(nb.radius_m.tolist(), nb.age_s.tolist(), nb.following.tolist(), strict=True)
         ):
             if follows:
-                e_j = v * (a_j - 0.5 * dt) if a_j > 1.5 * dt else 0.0
+                e_j = unseen_motion_m(a_j, dt, v)
                 gap = math.hypot(px - refs[j][0], py - refs[j][1])
                 if 0.5 * gap - moved < 0.5 * (own_radius_m + r_j + eps) + e_j:
                     return False
@@ -276,7 +280,7 @@ def provably_clear(
     a_max = float(nb.age_s.max())
     reach = own_radius_m + float(nb.radius_m.max()) + eps
     near = (gap_p - moved < reach + spread + v * a_max) | (
-        0.5 * gap_r - moved < 0.5 * reach + float(unseen_motion_m(np.array([a_max]), dt, v)[0])
+        0.5 * gap_r - moved < 0.5 * reach + unseen_motion_m(a_max, dt, v)
     )
     idx = np.flatnonzero(near)
     if idx.shape[0] == 0:
