@@ -70,23 +70,24 @@ def repulsion(
 
 
 def clearances_m(
-    points_m: FloatArray, obstacles_m: FloatArray, inflation_m: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.intp]]:
-    """Eq. 45 for K points (K,2) at once: ``(rho (K,), dist, (dx, dy) stacked, nearest)``.
+    x_m: FloatArray, y_m: FloatArray, obstacles_m: FloatArray, inflation_m: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.intp]]:
+    """Eq. 45 for K points ``(x_m, y_m)`` (K,) each at once: ``(rho (K,), dist, dx, dy,
+    nearest)``.
 
     ``rho_k = min_o (||q_k - o|| - r_o) - inflation_k`` (the nearest obstacle by clearance,
-    as in :func:`repulsion`); ``dist`` (K,M) centre distances, ``d`` (2,K,M) offsets
+    as in :func:`repulsion`); ``dist`` (K,M) centre distances, ``dx``, ``dy`` (K,M) offsets
     ``q_k - o`` and ``nearest`` (K,) the index of each point's nearest obstacle. Requires
     ``M >= 1``.
     """
-    dx = points_m[:, 0, None] - obstacles_m[None, :, 0]
-    dy = points_m[:, 1, None] - obstacles_m[None, :, 1]
+    dx = x_m[:, None] - obstacles_m[None, :, 0]
+    dy = y_m[:, None] - obstacles_m[None, :, 1]
     dist = np.hypot(dx, dy)
     rho_all = dist - obstacles_m[None, :, 2]
     nearest = rho_all.argmin(axis=1)
-    rows = np.arange(points_m.shape[0])
+    rows = np.arange(x_m.shape[0])
     rho: FloatArray = rho_all[rows, nearest] - inflation_m
-    return rho, dist, np.stack([dx, dy]), nearest
+    return rho, dist, dx, dy, nearest
 
 
 def repulsion_all(
@@ -119,8 +120,7 @@ def repulsion_all(
     cy = base_m[:, 1]
     qx = cos_p * sx * cx - sin_p * sy * cy + tx
     qy = sin_p * sx * cx + cos_p * sy * cy + ty
-    rho, dist, offsets, nearest = clearances_m(np.column_stack([qx, qy]), obstacles_m, inflation_m)
-    dx, dy = offsets[0], offsets[1]
+    rho, dist, dx, dy, nearest = clearances_m(qx, qy, obstacles_m, inflation_m)
     acting = np.flatnonzero((rho < rho0_m) & participants)
     if acting.shape[0] == 0:
         return out

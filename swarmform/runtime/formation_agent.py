@@ -104,6 +104,11 @@ def _lambda_max(covariance_m2: FloatArray) -> float:
     return core_chance.lambda_max_scalar(xx, 0.5 * (xy + yx), yy)
 
 
+SMALL_QUERIES = 16
+"""Up to this many start times `CommandHistory.change` answers one by one on floats (the
+history's arrays are rebuilt after every appended tick: worth it only for many queries)."""
+
+
 class CommandHistory:
     """The operator rates this agent applied at its recent ticks, to correct the feed-forward
     extrapolation of a neighbour's copy for command changes since that copy was computed.
@@ -167,6 +172,8 @@ class CommandHistory:
         """(M,5) `∫_{from}^{to} (cmd(t) − cmd(from)) dt` for each of the M start times."""
         if not self._times_s:
             return np.zeros((len(from_s), 5))
+        if len(from_s) <= SMALL_QUERIES:
+            return np.array([self.change_one(t_s, to_s) for t_s in np.asarray(from_s).tolist()])
         start = np.minimum(np.asarray(from_s, dtype=np.float64), to_s)
         i_from, c_from = self._at(start)
         i_to = np.array(self._at_one(to_s)[0])

@@ -296,11 +296,11 @@ class PlannerSafety:
         )
         before = core.vrb_positions(inp.eta, formation.base_m[who])
         after = core.vrb_positions(result.eta, step_formation.base_m[who])
-        rho_before = clearances_m(before, inp.obstacles, inflation)[0]
+        rho_before = clearances_m(before[:, 0], before[:, 1], inp.obstacles, inflation)[0]
         moved_m = np.hypot(after[:, 0] - before[:, 0], after[:, 1] - before[:, 1])
         if float((rho_before - moved_m).min()) > RHO_WORSE_M:
             return None, ()  # eq. 45's clearance is 1-Lipschitz in the point: none enters
-        rho_after = clearances_m(after, inp.obstacles, inflation)[0]
+        rho_after = clearances_m(after[:, 0], after[:, 1], inp.obstacles, inflation)[0]
         inside = rho_after < 0.0
         worse = inside & (rho_after < rho_before - RHO_WORSE_M)
         if not bool(worse.any()):

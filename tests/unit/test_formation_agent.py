@@ -262,3 +262,20 @@ def test_late_but_flowing_data_stay_in_consensus_stale_data_do_not() -> None:
         _state(before, [0.0, 10.0, 10.0, 1.0, 0.0], k + 1, t_s, sent_s=t_s - 0.8)
     old = before.tick(1.15, SIGMA2, np.zeros(5), active=True)
     assert old.neighbours["b"].stale and old.eta[3] == pytest.approx(0.0)
+
+
+def test_command_history_answers_one_time_as_it_answers_many() -> None:
+    """`change` for many start times (arrays) and `change_one` (floats) are the same
+    arithmetic: bit-identical, also for times before and after the history."""
+    from swarmform.runtime.formation_agent import SMALL_QUERIES, CommandHistory
+
+    rng = np.random.default_rng(7)
+    history = CommandHistory(span_s=1.5)
+    for k in range(40):
+        history.append(0.1 * k + rng.uniform(0.0, 0.01), rng.normal(size=5))
+    starts = np.concatenate([rng.uniform(1.0, 4.5, size=2 * SMALL_QUERIES), [-1.0, 9.0, 3.9]])
+    many = history.change(starts, 3.95)
+    one_by_one = np.array([history.change_one(float(t), 3.95) for t in starts])
+    assert many.shape == (starts.shape[0], 5)
+    assert np.array_equal(many, one_by_one)
+    assert np.array_equal(history.change(starts[:3], 3.95), one_by_one[:3])
