@@ -36,6 +36,7 @@ from swarmform.transport.messages import (
 )
 from swarmform.transport.schema import SCHEMAS, schema_of
 from swarmform.transport.wire import wire_fields
+from tests.builders import agent_state, telemetry
 
 
 def make_state(**overrides: Any) -> AgentState:
@@ -48,21 +49,17 @@ def make_state(**overrides: Any) -> AgentState:
         "covariance_m2": (0.04, 0.01, 0.09),
         "radius_m": 0.3,
         "mode": "flying",
-        "healthy": True,
-        "airborne": True,
     }
-    fields.update(overrides)
-    return AgentState(**fields)
+    return agent_state(**{**fields, **overrides})
 
 
 def make_telemetry() -> Telemetry:
-    return Telemetry(
-        sender_id="a2",
-        seq=3,
+    return telemetry(
+        "a2",
+        3,
         sent_time_s=100.0,
         mode="hold",
         armed=True,
-        airborne=False,
         tick=1234,
         missed_ticks=2,
         tick_jitter_p99_s=0.0015,
@@ -106,21 +103,7 @@ SAMPLES: list[tuple[KeyKind, str | None, Message]] = [
     ),
     (KeyKind.MODE, None, ModeCommand(sender_id="op", seq=5, sent_time_s=2.0, command="estop")),
     (KeyKind.TELEMETRY, "a2", make_telemetry()),
-    (
-        KeyKind.TELEMETRY,
-        "a2",
-        Telemetry(
-            sender_id="a2",
-            seq=0,
-            sent_time_s=0.0,
-            mode="idle",
-            armed=False,
-            airborne=False,
-            tick=0,
-            missed_ticks=0,
-            tick_jitter_p99_s=0.0,
-        ),
-    ),
+    (KeyKind.TELEMETRY, "a2", telemetry("a2", seq=0)),
 ]
 
 

@@ -8,23 +8,11 @@ import pytest
 
 from swarmform.config import ConfigError, load_config, load_config_text
 from swarmform.core.consensus import consensus_convexity_number
+from tests.builders import swarm_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 
-MINIMAL = """
-[swarm]
-name = "t"
-shape = "grid"
-initial_eta = [0.0, 10.0, 10.0, 0.0, 0.0]
-[[swarm.agents]]
-id = "a"
-[[swarm.agents]]
-id = "b"
-[[swarm.agents]]
-id = "c"
-[[swarm.agents]]
-id = "d"
-"""
+MINIMAL = swarm_toml("t", "abcd")
 
 
 def test_minimal_config_loads_with_defaults() -> None:

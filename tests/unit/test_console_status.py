@@ -10,37 +10,19 @@ import pytest
 from swarmform.console.status import OperatorView, SwarmStatus, link_loss_and_latency
 from swarmform.console.tui import row_cells, swarm_text
 from swarmform.transport.messages import AgentState, NeighbourStatus, Telemetry
+from tests.builders import agent_state
+from tests.builders import telemetry as build_telemetry
 
 
 def state(agent: str, seq: int, eta: tuple[float, float, float, float, float]) -> AgentState:
-    return AgentState(
-        sender_id=agent,
-        seq=seq,
-        sent_time_s=0.0,
-        eta=eta,
-        position_m=(0.0, 0.0),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
-    )
+    return agent_state(agent, seq, eta=eta)
 
 
 def telemetry(agent: str, **kw: object) -> Telemetry:
     base: dict[str, object] = dict(
-        sender_id=agent,
-        seq=1,
-        sent_time_s=0.0,
-        mode="active",
-        armed=True,
-        airborne=True,
-        tick=100,
-        missed_ticks=2,
-        tick_jitter_p99_s=0.001,
+        mode="active", armed=True, airborne=True, tick=100, missed_ticks=2, tick_jitter_p99_s=0.001
     )
-    base.update(kw)
-    return Telemetry(**base)  # type: ignore[arg-type]
+    return build_telemetry(agent, **{**base, **kw})
 
 
 def test_consensus_distance_wraps_angles() -> None:

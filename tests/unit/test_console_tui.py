@@ -20,6 +20,7 @@ from swarmform.console.session import CONFIRM_WINDOW_S, OperatorSession
 from swarmform.console.status import WAITING_FOR_TAKEOFF_AFTER_S, SwarmStatus
 from swarmform.console.tui import HelpScreen, OperatorApp, row_cells
 from swarmform.transport.messages import Message, ModeCommand, RateCommand, Telemetry
+from tests.builders import telemetry as build_telemetry
 
 ROOT = Path(__file__).resolve().parents[2]
 KEYBOARD = ROOT / "operator" / "joystick" / "keyboard.toml"
@@ -27,17 +28,9 @@ AGENTS = ("a1", "a2")
 
 
 def telemetry(agent: str, seq: int, mode: str, armed: bool, airborne: bool) -> Telemetry:
-    return Telemetry(
-        sender_id=agent,
-        seq=seq,
-        sent_time_s=0.0,
-        mode=mode,
-        armed=armed,
-        airborne=airborne,
-        tick=seq,
-        missed_ticks=0,
-        tick_jitter_p99_s=0.0,
-        altitude_m=1.3 if airborne else 0.0,
+    altitude_m = 1.3 if airborne else 0.0
+    return build_telemetry(
+        agent, seq, mode=mode, armed=armed, airborne=airborne, tick=seq, altitude_m=altitude_m
     )
 
 

@@ -14,23 +14,20 @@ from swarmform.runtime.clock import ManualClock
 from swarmform.transport.codec import RejectReason
 from swarmform.transport.memory import MemoryBus, MemoryNetwork
 from swarmform.transport.messages import AgentState, RateCommand
+from tests.builders import agent_state
 
 IDS = ("a0", "a1", "a2")
 DT_S = 0.1
 
 
 def state(sender: str, seq: int, t_s: float) -> AgentState:
-    return AgentState(
-        sender_id=sender,
-        seq=seq,
+    return agent_state(
+        sender,
+        seq,
         sent_time_s=t_s,
         eta=(0.1, 2.0, 3.0, float(seq), -1.0),
         position_m=(1.0, 2.0),
         covariance_m2=(0.01, 0.0, 0.02),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
         eta_rate=(0.0, 0.0, 0.0, 1.0, 0.0),
     )
 

@@ -7,24 +7,9 @@ import pytest
 
 from swarmform.config import load_config_text
 from swarmform.runtime.formation_agent import FormationAgent
+from tests.builders import swarm_toml
 
-CONFIG = """
-[swarm]
-name = "t"
-shape = "grid"
-initial_eta = [0.0, 10.0, 10.0, 0.0, 0.0]
-[[swarm.agents]]
-id = "a"
-[[swarm.agents]]
-id = "b"
-[[swarm.agents]]
-id = "c"
-[[swarm.agents]]
-id = "d"
-[runtime]
-stale_after_s = 0.5
-lost_after_s = 5.0
-"""
+CONFIG = swarm_toml("t", "abcd", extra="[runtime]\nstale_after_s = 0.5\nlost_after_s = 5.0\n")
 
 SIGMA2 = 0.01 * np.eye(2)
 

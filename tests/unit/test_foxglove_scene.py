@@ -24,7 +24,9 @@ from swarmform.io.foxglove import (
 from swarmform.recording.mcap_io import Recorder, iter_recording
 from swarmform.transport import keys
 from swarmform.transport.codec import encode
-from swarmform.transport.messages import AgentState, NeighbourStatus, Telemetry
+from swarmform.transport.messages import AgentState, NeighbourStatus
+from tests.builders import agent_state
+from tests.builders import telemetry as build_telemetry
 from tests.foxglove_helpers import decode
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,17 +36,12 @@ FRAMES = 12
 
 
 def state(agent_id: str, k: int, x_m: float, y_m: float) -> AgentState:
-    return AgentState(
-        sender_id=agent_id,
-        seq=k + 1,
+    return agent_state(
+        agent_id,
+        k + 1,
         sent_time_s=100.0 + 0.1 * k,
         eta=(0.1, 10.0, 10.0, 0.0, y_m),
         position_m=(x_m + 0.05, y_m),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
         reference_m=(x_m, y_m + 0.2),
         true_position_m=(x_m, y_m),
     )
@@ -62,16 +59,14 @@ def record(path: Path) -> None:
             now[0] = UNIX0_NS + k * 100_000_000 + i * 1_000_000
             msg = state(agent_id, k, xs[agent_id], ys[agent_id] + 0.1 * k)
             recorder.on_sample(keys.state_key("corridor4", agent_id), encode(msg), None)
-        telemetry = Telemetry(
-            sender_id="uav1",
-            seq=k + 1,
+        telemetry = build_telemetry(
+            "uav1",
+            k + 1,
             sent_time_s=100.0 + 0.1 * k,
             mode="active",
             armed=True,
             airborne=True,
             tick=k,
-            missed_ticks=0,
-            tick_jitter_p99_s=0.0,
             neighbours={"uav2": NeighbourStatus(alive=True, age_s=0.1, stale=False)},
             links={"uav2": {"delivered": 10.0, "dropped": 0.0}},
         )

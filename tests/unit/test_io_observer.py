@@ -20,17 +20,9 @@ from swarmform.runtime.clock import ManualClock
 from swarmform.runtime.stats import percentile
 from swarmform.transport.messages import AgentState, Telemetry
 from swarmform.transport.sequence import SequenceFilter
+from tests.builders import agent_state, swarm_toml, telemetry
 
-SWARM = """
-[swarm]
-name = "obs"
-shape = "grid"
-initial_eta = [0.0, 10.0, 10.0, 0.0, 0.0]
-[[swarm.agents]]
-id = "a"
-[[swarm.agents]]
-id = "b"
-"""
+SWARM = swarm_toml("obs", "ab")
 WITH_GOAL = SWARM + "[scenario]\nduration_s = 5.0\ngoal = { beyond_y_m = 3.0 }\n"
 
 
@@ -39,17 +31,12 @@ def config(text: str = SWARM) -> SwarmformConfig:
 
 
 def state(agent_id: str, seq: int, t_s: float, y_m: float, **kw: Any) -> AgentState:
-    return AgentState(
-        sender_id=agent_id,
-        seq=seq,
+    return agent_state(
+        agent_id,
+        seq,
         sent_time_s=t_s,
         eta=(0.0, 10.0, 10.0, 0.0, 0.0),
         position_m=(0.0, y_m),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
         reference_m=(0.0, y_m),
         **kw,
     )
@@ -129,15 +116,8 @@ class MemoryBus:
 
     def subscribe_telemetry(self, callback: Callable[[Telemetry], None]) -> None:
         callback(
-            Telemetry(
-                sender_id="a",
-                seq=1,
-                sent_time_s=0.0,
-                mode="active",
-                armed=True,
-                airborne=True,
-                tick=10,
-                missed_ticks=2,
+            telemetry(
+                "a", mode="active", armed=True, airborne=True, tick=10, missed_ticks=2,
                 tick_jitter_p99_s=0.001,
             )
         )

@@ -12,21 +12,15 @@ from swarmform.apps.common import add_network_arguments, network_from_args
 from swarmform.config import load_config_text
 from swarmform.config.network import NetworkConfig
 from swarmform.deploy.launch import LaunchNetwork, LaunchOptions, free_port, network_argv
+from tests.builders import swarm_toml
 
-SWARM = """
-[swarm]
-name = "net"
-shape = "line"
-initial_eta = [0.0, 5.0, 5.0, 0.0, 0.0]
-[[swarm.agents]]
-id = "a"
-[[swarm.agents]]
-id = "b"
-[[swarm.agents]]
-id = "c"
-[network]
-liveliness_lease_s = 2.0
-"""
+SWARM = swarm_toml(
+    "net",
+    "abc",
+    shape="line",
+    initial_eta=(0, 5, 5, 0, 0),
+    extra="[network]\nliveliness_lease_s = 2.0\n",
+)
 
 
 def as_child_sees_it(base: NetworkConfig, net: NetworkConfig) -> NetworkConfig:

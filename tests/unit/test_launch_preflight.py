@@ -16,32 +16,25 @@ from swarmform.deploy.preflight import check
 from swarmform.deploy.status import FlightLog, StatusBoard, failure_detail, table_lines
 from swarmform.runtime.clock import ManualClock
 from swarmform.transport.messages import AgentState, Telemetry
+from tests.builders import agent_state, swarm_toml, telemetry
 
 ROOT = Path(__file__).resolve().parents[2]
 CORRIDOR = ROOT / "configs" / "scenarios" / "corridor.toml"
 CORRIDOR_MAVLINK = ROOT / "configs" / "scenarios" / "corridor_mavlink.toml"
 
-SWARM = """
-[swarm]
-name = "pre"
-shape = "line"
-initial_eta = [0.0, 5.0, 5.0, 0.0, 0.0]
-[[swarm.agents]]
-id = "a"
-vehicle = "VEHICLE"
-[[swarm.agents]]
-id = "b"
-[scenario]
-duration_s = 5.0
-goal = { beyond_y_m = 10.0 }
-[[scenario.step]]
-at_s = 0.0
-command = "activate"
-"""
+SWARM = swarm_toml(
+    "pre",
+    "ab",
+    shape="line",
+    initial_eta=(0, 5, 5, 0, 0),
+    extra="[scenario]\nduration_s = 5.0\ngoal = { beyond_y_m = 10.0 }\n"
+    '[[scenario.step]]\nat_s = 0.0\ncommand = "activate"\n',
+)
 
 
 def swarm(vehicle: str = "sim://") -> str:
-    return SWARM.replace("VEHICLE", vehicle)
+    """SWARM with agent a on `vehicle`."""
+    return SWARM.replace('id = "a"', f'id = "a"\nvehicle = "{vehicle}"')
 
 
 def errors(options: LaunchOptions, text: str | None = None, terminal: bool = True) -> list[str]:
@@ -120,32 +113,13 @@ def test_warns_when_drones_wait_for_a_takeoff_no_step_commands() -> None:
 
 
 def _state(agent: str, y_m: float) -> AgentState:
-    return AgentState(
-        sender_id=agent,
-        seq=1,
-        sent_time_s=0.0,
-        eta=(0.0, 5.0, 5.0, 0.0, y_m),
-        position_m=(0.0, y_m),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
-    )
+    return agent_state(agent, eta=(0.0, 5.0, 5.0, 0.0, y_m), position_m=(0.0, y_m))
 
 
 def _telemetry(agent: str, mode: str, airborne: bool) -> Telemetry:
-    return Telemetry(
-        sender_id=agent,
-        seq=1,
-        sent_time_s=0.0,
-        mode=mode,
-        armed=airborne,
-        airborne=airborne,
-        tick=1,
-        missed_ticks=0,
-        tick_jitter_p99_s=0.0,
-        altitude_m=1.3 if airborne else 0.0,
+    altitude_m = 1.3 if airborne else 0.0
+    return telemetry(
+        agent, mode=mode, armed=airborne, airborne=airborne, tick=1, altitude_m=altitude_m
     )
 
 

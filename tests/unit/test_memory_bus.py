@@ -13,19 +13,10 @@ from swarmform.runtime.clock import ManualClock
 from swarmform.transport.bus import Bus
 from swarmform.transport.memory import MemoryNetwork
 from swarmform.transport.messages import AgentState, ModeCommand, RateCommand, Telemetry
+from tests.builders import agent_state
+from tests.builders import telemetry as build_telemetry
 
-GOOD = AgentState(
-    sender_id="a",
-    seq=1,
-    sent_time_s=0.0,
-    eta=(0.0, 1.0, 1.0, 0.0, 0.0),
-    position_m=(0.0, 0.0),
-    covariance_m2=(0.01, 0.0, 0.01),
-    radius_m=0.4,
-    mode="active",
-    healthy=True,
-    airborne=True,
-)
+GOOD = agent_state("a", 1)
 
 
 def network() -> tuple[ManualClock, MemoryNetwork]:
@@ -103,19 +94,7 @@ def test_operator_and_telemetry_kinds_reach_only_their_subscribers() -> None:
         RateCommand(sender_id="operator", seq=1, sent_time_s=0.0, eta_rate=(0.0,) * 5, deadman=True)
     )
     operator.publish(ModeCommand(sender_id="operator", seq=2, sent_time_s=0.0, command="land"))
-    agent.publish(
-        Telemetry(
-            sender_id="a",
-            seq=1,
-            sent_time_s=0.0,
-            mode="idle",
-            armed=False,
-            airborne=False,
-            tick=0,
-            missed_ticks=0,
-            tick_jitter_p99_s=0.0,
-        )
-    )
+    agent.publish(build_telemetry("a", 1))
     net.flush()
     assert [r.seq for r in rates] == [1] and [m.command for m in modes] == ["land"]
     assert [t.sender_id for t in telemetry] == ["a"]

@@ -11,6 +11,7 @@ from swarmform.recording.replay import schedule
 from swarmform.transport import keys
 from swarmform.transport.codec import Rejection, encode
 from swarmform.transport.messages import AgentState, ModeCommand
+from tests.builders import agent_state
 
 OFFSET_S = 1000.0
 """monotonic − unix at the fake recording's start."""
@@ -18,17 +19,12 @@ UNIX0_S = 1.7e9
 
 
 def state(seq: int, sent_s: float) -> AgentState:
-    return AgentState(
-        sender_id="uav1",
-        seq=seq,
+    return agent_state(
+        "uav1",
+        seq,
         sent_time_s=sent_s,
         eta=(0.0, 10.0, 10.0, 0.0, 0.1 * seq),
         position_m=(0.0, 0.1 * seq),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
         tick_time_s=sent_s - 0.002,
     )
 

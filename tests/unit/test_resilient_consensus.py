@@ -24,6 +24,7 @@ from swarmform.runtime.clock import ManualClock
 from swarmform.sim.harness import SimSwarm
 from swarmform.transport.memory import MemoryBus
 from swarmform.transport.messages import AgentState
+from tests.builders import agent_state
 
 IDS = tuple(f"uav{k}" for k in range(1, 8))
 HOSTILE = "uav2"
@@ -106,17 +107,12 @@ def fly(cfg: SwarmformConfig, attack: Attack) -> dict[str, float]:
         slot = swarm.config.start_positions_m()[index]
         for seq, eta in attack(k, t_s, seen):
             hostile.publish(
-                AgentState(
-                    sender_id=HOSTILE,
-                    seq=seq,
+                agent_state(
+                    HOSTILE,
+                    seq,
                     sent_time_s=t_s,
-                    eta=tuple(float(v) for v in eta),  # type: ignore[arg-type]
+                    eta=tuple(float(v) for v in eta),
                     position_m=(float(slot[0]), float(slot[1])),
-                    covariance_m2=(0.01, 0.0, 0.01),
-                    radius_m=0.4,
-                    mode="active",
-                    healthy=True,
-                    airborne=True,
                 )
             )
         swarm.tick(t_s)

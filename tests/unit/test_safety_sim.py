@@ -16,8 +16,9 @@ from swarmform.runtime.clock import ManualClock
 from swarmform.runtime.node import AgentNode
 from swarmform.sim import run_scenario
 from swarmform.transport.memory import MemoryNetwork
-from swarmform.transport.messages import AgentState, ModeCommand
+from swarmform.transport.messages import ModeCommand
 from swarmform.vehicles import open_agent_vehicle
+from tests.builders import agent_state
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "configs" / "scenarios"
@@ -151,20 +152,15 @@ def _hostile_swarm(guard: bool, ticks: int = 200) -> tuple[float, float, int]:
         clock.sleep_until(t)
         eta = nodes[0].planner.eta
         hostile.publish(
-            AgentState(
-                sender_id=HOSTILE,
-                seq=k + 1,
+            agent_state(
+                HOSTILE,
+                k + 1,
                 sent_time_s=t,
                 tick_time_s=t,
                 eta=(float(eta[0]), float(eta[1]), float(eta[2]), float(eta[3]) + 30.0,
                      float(eta[4])),
                 position_m=(500.0, 500.0),
                 reference_m=(500.0, 500.0),
-                covariance_m2=(0.01, 0.0, 0.01),
-                radius_m=0.4,
-                mode="active",
-                healthy=True,
-                airborne=True,
             )
         )
         network.flush()

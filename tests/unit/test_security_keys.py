@@ -25,17 +25,9 @@ from swarmform.security import (
     init_keystore,
     load_keystore,
 )
+from tests.builders import swarm_toml
 
-SWARM_TOML = """
-[swarm]
-name = "sec"
-[[swarm.agents]]
-id = "uav1"
-[[swarm.agents]]
-id = "uav2"
-[[swarm.agents]]
-id = "uav3"
-"""
+SWARM_TOML = swarm_toml("sec", ("uav1", "uav2", "uav3"), shape=None, initial_eta=None)
 
 
 def swarm() -> SwarmConfig:

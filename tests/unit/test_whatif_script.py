@@ -13,6 +13,7 @@ from swarmform.recording.script import flight_from_recording
 from swarmform.transport import keys
 from swarmform.transport.codec import encode
 from swarmform.transport.messages import AgentState, ModeCommand, RateCommand
+from tests.builders import agent_state
 
 ROOT = Path(__file__).resolve().parents[2]
 CORRIDOR = ROOT / "configs/scenarios/corridor.toml"
@@ -21,18 +22,7 @@ UNIX0_S = 1.7e9
 
 
 def state(agent_id: str, seq: int, t_y: float) -> AgentState:
-    return AgentState(
-        sender_id=agent_id,
-        seq=seq,
-        sent_time_s=0.0,
-        eta=(0.0, 9.0, 8.0, 0.0, t_y),
-        position_m=(0.0, t_y),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
-    )
+    return agent_state(agent_id, seq, eta=(0.0, 9.0, 8.0, 0.0, t_y), position_m=(0.0, t_y))
 
 
 def test_operator_streams_become_a_compact_script(tmp_path: Path) -> None:
