@@ -32,6 +32,8 @@ from swarmform.transport.messages import (
     RateCommand,
     Telemetry,
 )
+from tests.builders import agent_state
+from tests.builders import telemetry as build_telemetry
 from tests.conftest import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -88,17 +90,15 @@ class Collector(Generic[T]):
 
 
 def state(sender: str, seq: int = 0, tx_m: float = 1.0) -> AgentState:
-    return AgentState(
-        sender_id=sender,
-        seq=seq,
+    return agent_state(
+        sender,
+        seq,
         sent_time_s=0.5 * seq,
         eta=(0.25, 1.0, 2.0, tx_m, -0.5),
         position_m=(3.0, -4.0),
         covariance_m2=(0.04, 0.0, 0.09),
         radius_m=0.35,
         mode="flying",
-        healthy=True,
-        airborne=True,
     )
 
 
@@ -246,15 +246,8 @@ def test_clients_through_router_subprocess(router: str, buses: Callable[..., Bus
     monitor.subscribe_states(states)
     monitor.subscribe_telemetry(telemetry)
     monitor.subscribe_all(lambda k, p, t: raw((k, p, t)))
-    tele = Telemetry(
-        sender_id="a1",
-        seq=1,
-        sent_time_s=1.0,
-        mode="flying",
-        armed=True,
-        airborne=True,
-        tick=10,
-        missed_ticks=0,
+    tele = build_telemetry(
+        "a1", sent_time_s=1.0, mode="flying", armed=True, airborne=True, tick=10,
         tick_jitter_p99_s=0.001,
     )
 

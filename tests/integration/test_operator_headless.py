@@ -19,6 +19,7 @@ from swarmform.config.network import NetworkConfig
 from swarmform.console.script import load_script
 from swarmform.transport.bus import Bus
 from swarmform.transport.messages import ModeCommand, RateCommand, Telemetry
+from tests.builders import telemetry as build_telemetry
 from tests.conftest import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -96,16 +97,13 @@ def operator_proc(endpoint: str, *extra: str) -> subprocess.Popen[bytes]:
 
 
 def telemetry(seq: int, acked: int | None) -> Telemetry:
-    return Telemetry(
-        sender_id="a1",
-        seq=seq,
-        sent_time_s=0.0,
+    return build_telemetry(
+        "a1",
+        seq,
         mode="active",
         armed=True,
         airborne=True,
         tick=seq,
-        missed_ticks=0,
-        tick_jitter_p99_s=0.0,
         last_mode_seq_acked=acked,
         mode_seqs_acked=() if acked is None else (acked,),
     )

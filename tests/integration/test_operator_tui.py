@@ -20,30 +20,27 @@ from swarmform.console.tui import OperatorApp
 from swarmform.runtime.clock import WallClock
 from swarmform.transport.bus import Bus
 from swarmform.transport.messages import AgentState, NeighbourStatus, Telemetry
+from tests.builders import agent_state
+from tests.builders import telemetry as build_telemetry
 from tests.conftest import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 
 def state(agent: str, seq: int, k: int) -> AgentState:
-    return AgentState(
-        sender_id=agent,
-        seq=seq,
+    return agent_state(
+        agent,
+        seq,
         sent_time_s=time.monotonic(),
         eta=(0.05 * k, 10.0 + 0.1 * k, 10.0, 0.0, 2.0 + 0.01 * seq),
         position_m=(float(k), 0.0),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
     )
 
 
 def telemetry(agent: str, seq: int, k: int) -> Telemetry:
-    return Telemetry(
-        sender_id=agent,
-        seq=seq,
+    return build_telemetry(
+        agent,
+        seq,
         sent_time_s=time.monotonic(),
         mode="active",
         armed=True,

@@ -22,7 +22,8 @@ from swarmform.sim import run_scenario
 from swarmform.transport import keys
 from swarmform.transport.bus import Bus
 from swarmform.transport.codec import encode
-from swarmform.transport.messages import AgentState, Telemetry
+from swarmform.transport.messages import Telemetry
+from tests.builders import agent_state
 from tests.conftest import free_port
 from tests.integration.swarm_helpers import (
     ROOT,
@@ -230,18 +231,7 @@ def test_hostile_publisher_is_counted_and_changes_nothing(tmp_path: Path) -> Non
             )
         )
         session = zenoh.open(conf)
-        good = AgentState(
-            sender_id="uav1",
-            seq=10**9,
-            sent_time_s=0.0,
-            eta=(0.0, 1.0, 1.0, 0.0, 0.0),
-            position_m=(0.0, 0.0),
-            covariance_m2=(0.01, 0.0, 0.01),
-            radius_m=0.4,
-            mode="active",
-            healthy=True,
-            airborne=True,
-        )
+        good = agent_state("uav1", 10**9)
         valid = encode(good)
         wrong_version = valid.replace(b"\xa6schema\x01", b"\xa6schema\x07")
         payloads = [

@@ -21,27 +21,13 @@ from swarmform.transport import keys
 from swarmform.transport.bus import Bus, EmulatedLink
 from swarmform.transport.codec import encode
 from swarmform.transport.messages import AgentState
+from tests.builders import agent_state as state
 from tests.conftest import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 SWARM = "hyg"
 MEMBERS = ("uav1", "uav2")
-
-
-def state(sender: str, seq: int) -> AgentState:
-    return AgentState(
-        sender_id=sender,
-        seq=seq,
-        sent_time_s=0.0,
-        eta=(0.0, 1.0, 1.0, 0.0, 0.0),
-        position_m=(0.0, 0.0),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
-    )
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:

@@ -34,6 +34,7 @@ from swarmform.security import Identity, Role, default_identities, init_keystore
 from swarmform.transport import keys
 from swarmform.transport.codec import decode, encode
 from swarmform.transport.messages import AgentState, ModeCommand
+from tests.builders import agent_state
 from tests.conftest import free_port
 from tests.integration.swarm_helpers import ROOT, metrics, swarm_config, swarmform, wait_for
 
@@ -44,18 +45,7 @@ FORGED_TX_M = 777.0
 
 
 def forged_state(seq: int) -> AgentState:
-    return AgentState(
-        sender_id="uav2",
-        seq=10**15 + seq,
-        sent_time_s=0.0,
-        eta=(0.0, 1.0, 1.0, FORGED_TX_M, 0.0),
-        position_m=(0.0, 0.0),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
-    )
+    return agent_state("uav2", 10**15 + seq, eta=(0.0, 1.0, 1.0, FORGED_TX_M, 0.0))
 
 
 def forged(key: str, payload: bytes, swarm: str) -> bool:

@@ -33,7 +33,7 @@ from swarmform.security import (
 )
 from swarmform.transport import keys
 from swarmform.transport.codec import encode
-from swarmform.transport.messages import AgentState
+from tests.builders import agent_state
 from tests.conftest import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -50,18 +50,7 @@ def recording(path: Path, swarm: str) -> Path:
     """COUNT states of uav1, 20 ms apart."""
     recorder = Recorder(path, time.time_ns, time.monotonic() - time.time())
     for seq in range(COUNT):
-        state = AgentState(
-            sender_id="uav1",
-            seq=seq,
-            sent_time_s=0.0,
-            eta=(0.0, 1.0, 1.0, 0.0, 0.0),
-            position_m=(0.0, 0.0),
-            covariance_m2=(0.01, 0.0, 0.01),
-            radius_m=0.4,
-            mode="active",
-            healthy=True,
-            airborne=True,
-        )
+        state = agent_state("uav1", seq)
         recorder.on_sample(keys.state_key(swarm, "uav1"), encode(state), None)
         time.sleep(0.02)
     recorder.close()
