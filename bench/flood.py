@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -36,39 +35,31 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
 import zenoh  # noqa: E402
-from runtime import free_port, proc_usage, swarm_toml, wait_port  # noqa: E402
+from common import (  # noqa: E402
+    CLI,
+    LatestTelemetry,
+    client_conf,
+    free_port,
+    proc_usage,
+    start_plain_router,
+    stop_processes,
+    swarm_toml,
+)
 
 from swarmform.config.network import NetworkConfig  # noqa: E402
 from swarmform.transport import keys  # noqa: E402
 from swarmform.transport.bus import Bus  # noqa: E402
 from swarmform.transport.codec import encode  # noqa: E402
-from swarmform.transport.messages import AgentState, Telemetry  # noqa: E402
+from tests.builders import agent_state  # noqa: E402
 
 INTRUDER = "intruder"
 
 
 def flood(endpoint: str, swarm: str, rate_hz: float, stop: threading.Event) -> list[int]:
     """Publish valid states of INTRUDER at `rate_hz` (in bursts every 10 ms) until `stop`."""
-    conf = {
-        "mode": "client",
-        "connect": {"endpoints": [endpoint]},
-        "scouting": {"multicast": {"enabled": False}},
-    }
     sent = [0]
-    state = AgentState(
-        sender_id=INTRUDER,
-        seq=1,
-        sent_time_s=0.0,
-        eta=(0.0, 5.0, 5.0, 0.0, 0.0),
-        position_m=(0.0, 0.0),
-        covariance_m2=(0.01, 0.0, 0.01),
-        radius_m=0.4,
-        mode="active",
-        healthy=True,
-        airborne=True,
-    )
-    payload = encode(state)
-    session = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    payload = encode(agent_state(INTRUDER, 1, eta=(0.0, 5.0, 5.0, 0.0, 0.0)))
+    session = zenoh.open(zenoh.Config.from_json5(json.dumps(client_conf(endpoint))))
 
     def run() -> None:
         pub = session.declare_publisher(
@@ -89,17 +80,13 @@ def flood(endpoint: str, swarm: str, rate_hz: float, stop: threading.Event) -> l
 
 
 def window(
-    latest: dict[str, Telemetry],
-    lock: threading.Lock,
-    pids: list[int],
-    router_pid: int,
-    duration_s: float,
+    latest: LatestTelemetry, pids: list[int], router_pid: int, duration_s: float
 ) -> dict[str, Any]:
     """Counters and CPU differenced over `duration_s` (plus one telemetry period)."""
-    with lock:
-        start = {
-            k: (v.tick, v.missed_ticks, v.rejected.get("non_member", 0)) for k, v in latest.items()
-        }
+    start = {
+        k: (v.tick, v.missed_ticks, v.rejected.get("non_member", 0))
+        for k, v in latest.snapshot().items()
+    }
     cpu0 = [proc_usage(p)[0] for p in pids]
     router0 = proc_usage(router_pid)[0]
     t0 = time.monotonic()
@@ -108,8 +95,7 @@ def window(
     cpu = [proc_usage(p)[0] - c for p, c in zip(pids, cpu0, strict=True)]
     router_cpu = proc_usage(router_pid)[0] - router0
     time.sleep(1.2)  # one more telemetry period
-    with lock:
-        final = dict(latest)
+    final = latest.snapshot()
     ticks = sum(final[k].tick - start[k][0] for k in start)
     missed = sum(final[k].missed_ticks - start[k][1] for k in start)
     non_member = sum(final[k].rejected.get("non_member", 0) - start[k][2] for k in start)
@@ -130,54 +116,33 @@ def run(root: Path, n: int, rate_hz: float, flood_hz: float, duration_s: float) 
     config = tmp / "swarm.toml"
     config.write_text(swarm_toml(name, n, rate_hz))
     env = {**os.environ, "PYTHONPATH": str(root)}
-    cli = [sys.executable, "-m", "swarmform.apps.cli"]
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     quiet = subprocess.DEVNULL
-    router = subprocess.Popen(
-        [*cli, "router", "--listen", endpoint], stdout=quiet, stderr=quiet, env=env, cwd=root
-    )
+    router, endpoint = start_plain_router(env=env, cwd=root)
     procs = [router]
     stop = threading.Event()
     try:
-        wait_port(port)
         net = ["--mode", "client", "--connect", endpoint]
         insecure = ["--insecure"] if (root / "swarmform/security/process.py").exists() else []
         for i in range(n):
-            argv = [*cli, "agent", "--config", str(config), "--id", f"a{i}", "--autostart"]
+            argv = [*CLI, "agent", "--config", str(config), "--id", f"a{i}", "--autostart"]
             argv += ["--log-level", "WARNING", *net, *insecure]
             procs.append(subprocess.Popen(argv, stdout=quiet, stderr=quiet, env=env, cwd=root))
-        latest: dict[str, Telemetry] = {}
-        lock = threading.Lock()
-
-        def on_telemetry(msg: Telemetry) -> None:
-            with lock:
-                latest[msg.sender_id] = msg
-
+        latest = LatestTelemetry()
         probe = NetworkConfig(mode="client", connect=[endpoint])
         with Bus(probe, swarm=name, node_id="bench") as bus:
-            bus.subscribe_telemetry(on_telemetry)
-            deadline = time.monotonic() + 60.0
-            while len(latest) < n and time.monotonic() < deadline:
-                time.sleep(0.1)
+            bus.subscribe_telemetry(latest)
+            latest.wait_for(n, 60.0)
             time.sleep(2.0)
             pids = [p.pid for p in procs[1:]]
-            calm = window(latest, lock, pids, router.pid, duration_s)
+            calm = window(latest, pids, router.pid, duration_s)
             sent = flood(endpoint, name, flood_hz, stop)
             time.sleep(1.0)
             sent_before = sent[0]
-            flooded = window(latest, lock, pids, router.pid, duration_s)
+            flooded = window(latest, pids, router.pid, duration_s)
             flooded["flood_sent_per_s"] = (sent[0] - sent_before) / (duration_s + 1.2)
     finally:
         stop.set()
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
     return {"root": str(root), "quiet": calm, "flood": flooded}
 
 

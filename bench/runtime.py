@@ -26,78 +26,39 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
-import textwrap
-import threading
 import time
 from pathlib import Path
 from statistics import median
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-CLK_TCK = os.sysconf("SC_CLK_TCK")
-PAGE = os.sysconf("SC_PAGE_SIZE")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def wait_port(port: int, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError(f"port {port} never opened")
-
-
-def swarm_toml(name: str, n: int, rate_hz: float) -> str:
-    agents = "\n".join(f'[[swarm.agents]]\nid = "a{i}"\n' for i in range(n))
-    return textwrap.dedent(
-        f"""
-        [swarm]
-        name = "{name}"
-        shape = "grid"
-        initial_eta = [0.0, 5.0, 5.0, 0.0, 0.0]
-        {agents}
-        [controller]
-        rate_hz = {rate_hz}
-        consensus_gain = 4.0
-        normalise_consensus = true
-        clearance_m = 1.0
-        [runtime]
-        telemetry_rate_hz = 1.0
-        """
-    )
-
-
-def proc_usage(pid: int) -> tuple[float, float]:
-    """(CPU seconds, RSS MiB) of a live process from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    cpu_s = (int(fields[11]) + int(fields[12])) / CLK_TCK
-    rss_mib = int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE / 2**20
-    return cpu_s, rss_mib
+from common import (
+    CLI,
+    ROOT,
+    SCOUTING_OFF,
+    LatestTelemetry,
+    client_conf,
+    free_port,
+    proc_usage,
+    start_plain_router,
+    stop_processes,
+    swarm_toml,
+)
 
 
 def run_case(
     n: int, rate_hz: float, via_router: bool, duration_s: float, secure: bool = False
 ) -> dict[str, Any]:
-    sys.path.insert(0, str(ROOT))
     from swarmform.config import load_config
     from swarmform.config.network import NetworkConfig
     from swarmform.console.status import STATE_LATENCY_KEY
     from swarmform.security import Identity, Role, default_identities, init_keystore
     from swarmform.security.process import effective_security, process_config
     from swarmform.transport.bus import Bus
-    from swarmform.transport.messages import Telemetry
 
     name = f"bench{free_port()}"
     tmp = Path(tempfile.mkdtemp())
@@ -116,20 +77,11 @@ def run_case(
         key_dir=tmp / "keys" if secure else None,
     )
     procs: list[subprocess.Popen[bytes]] = []
-    cli = [sys.executable, "-m", "swarmform.apps.cli"]
     try:
         if via_router:
-            port = free_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
             router_argv = ["--config", str(config), *security_argv] if secure else []
-            procs.append(
-                subprocess.Popen(
-                    [*cli, "router", "--listen", endpoint, *router_argv],
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL,
-                )
-            )
-            wait_port(port)
+            router, endpoint = start_plain_router(*router_argv)
+            procs.append(router)
             nets = [["--mode", "client", "--connect", endpoint, *security_argv]] * n
             probe_net = NetworkConfig(mode="client", connect=[endpoint])
         else:
@@ -150,7 +102,7 @@ def run_case(
             agents.append(
                 subprocess.Popen(
                     [
-                        *cli,
+                        *CLI,
                         "agent",
                         "--config",
                         str(config),
@@ -166,38 +118,21 @@ def run_case(
                 )
             )
         procs += agents
-        latest: dict[str, Telemetry] = {}
-        lock = threading.Lock()
-
-        def on_telemetry(msg: Telemetry) -> None:
-            with lock:
-                latest[msg.sender_id] = msg
-
+        latest = LatestTelemetry()
         with Bus(probe, swarm=name, node_id="bench") as bus:
-            bus.subscribe_telemetry(on_telemetry)
-            deadline = time.monotonic() + 60.0
-            while len(latest) < n and time.monotonic() < deadline:
-                time.sleep(0.1)
+            bus.subscribe_telemetry(latest)
+            latest.wait_for(n, 60.0)
             # Measure a window after start-up: counters and CPU are differenced.
-            with lock:
-                start = {k: (v.tick, v.missed_ticks) for k, v in latest.items()}
+            start = latest.counters()
             cpu0 = [proc_usage(p.pid)[0] for p in agents]
             t0 = time.monotonic()
             time.sleep(duration_s)
             elapsed_s = time.monotonic() - t0
             usage = [proc_usage(p.pid) for p in agents]
             time.sleep(1.5)  # one more telemetry period
-            with lock:
-                final = dict(latest)
+            final = latest.snapshot()
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
     ticks = sum(final[k].tick - start.get(k, (0, 0))[0] for k in final)
     missed = sum(final[k].missed_ticks - start.get(k, (0, 0))[1] for k in final)
     p50 = [
@@ -255,20 +190,11 @@ def raw_zenoh(via_router: bool, n: int, duration_s: float, rate_hz: float) -> di
     at `rate_hz` (a payload of AgentState's size) and subscribing to everyone's; one-way
     latency from each put to every other process's callback. No swarmform code involved."""
     procs: list[subprocess.Popen[bytes]] = []
-    off = {"scouting": {"multicast": {"enabled": False}}}
     try:
         if via_router:
-            port = free_port()
-            endpoint = f"tcp/127.0.0.1:{port}"
-            procs.append(
-                subprocess.Popen(
-                    [sys.executable, "-m", "swarmform.apps.cli", "router", "--listen", endpoint],
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL,
-                )
-            )
-            wait_port(port)
-            confs = [{"mode": "client", "connect": {"endpoints": [endpoint]}}] * n
+            router, endpoint = start_plain_router()
+            procs.append(router)
+            confs = [client_conf(endpoint)] * n
         else:
             eps = [f"tcp/127.0.0.1:{free_port()}" for _ in range(n)]
             confs = [
@@ -285,7 +211,7 @@ def raw_zenoh(via_router: bool, n: int, duration_s: float, rate_hz: float) -> di
                     sys.executable,
                     "-c",
                     RAW_NODE,
-                    json.dumps({**confs[i], **off}),
+                    json.dumps({**confs[i], **SCOUTING_OFF}),
                     f"n{i}",
                     str(duration_s),
                     str(rate_hz),
@@ -300,10 +226,7 @@ def raw_zenoh(via_router: bool, n: int, duration_s: float, rate_hz: float) -> di
             out, _ = node.communicate(timeout=duration_s + 30)
             lat += json.loads(out)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                p.wait(10)
+        stop_processes(procs, 10.0)
     lat.sort()
     return {
         "transport": "router" if via_router else "peer",

@@ -29,10 +29,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
-import textwrap
-import threading
 import time
 from pathlib import Path
 from statistics import median
@@ -40,14 +39,14 @@ from typing import Any
 
 import psutil
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from swarmform.deploy.launch import (  # noqa: E402
+from common import ROOT, LatestTelemetry, client_conf, free_port, swarm_toml
+
+from swarmform.deploy.launch import (
     ROUTER_READY_LINE,
     LaunchNetwork,
     ProcessGroup,
-    free_port,
     network_argv,
     swarmform_argv,
     wait_for_ready,
@@ -57,31 +56,8 @@ REPORT_TIMEOUT_S = 120.0
 """Until every agent of a case reported once (64 processes importing on 2 cores is slow)."""
 
 
-def swarm_toml(name: str, n: int, rate_hz: float, state_rate_hz: float | None) -> str:
-    agents = "\n".join(f'[[swarm.agents]]\nid = "a{i}"\n' for i in range(n))
-    state = "" if state_rate_hz is None else f"state_rate_hz = {state_rate_hz}"
-    return textwrap.dedent(
-        f"""
-        [swarm]
-        name = "{name}"
-        shape = "grid"
-        initial_eta = [0.0, 5.0, 5.0, 0.0, 0.0]
-        {agents}
-        [controller]
-        rate_hz = {rate_hz}
-        {state}
-        consensus_gain = 4.0
-        normalise_consensus = true
-        clearance_m = 1.0
-        [runtime]
-        telemetry_rate_hz = 1.0
-        """
-    )
-
-
 def state_payload_bytes() -> int:
     """Size of an encoded AgentState as an agent on a sim vehicle sends it."""
-    sys.path.insert(0, str(ROOT / "bench"))
     from codec import messages  # bench/codec.py's representative state
 
     from swarmform.transport.codec import encode
@@ -135,7 +111,6 @@ def agents_case(
     from swarmform.config import load_config
     from swarmform.console.status import STATE_LATENCY_KEY
     from swarmform.transport.bus import Bus
-    from swarmform.transport.messages import Telemetry
 
     name = f"scale{free_port()}"
     tmp = Path(tempfile.mkdtemp(prefix="swarmform-scale-"))
@@ -164,28 +139,18 @@ def agents_case(
             )
             for agent_id in config.swarm.agent_ids
         ]
-        latest: dict[str, Telemetry] = {}
-        lock = threading.Lock()
-
-        def on_telemetry(msg: Telemetry) -> None:
-            with lock:
-                latest[msg.sender_id] = msg
-
+        latest = LatestTelemetry()
         probe = network.observers.model_copy()
         with Bus(probe, swarm=name, node_id="scale", members=config.swarm.agent_ids) as bus:
-            bus.subscribe_telemetry(on_telemetry)
-            deadline = time.monotonic() + REPORT_TIMEOUT_S
-            while len(latest) < n and time.monotonic() < deadline:
-                time.sleep(0.2)
+            bus.subscribe_telemetry(latest)
+            latest.wait_for(n, REPORT_TIMEOUT_S, poll_s=0.2)
             time.sleep(3.0)  # let the last-started agents settle into their loops
-            with lock:
-                start = {k: (v.tick, v.missed_ticks) for k, v in latest.items()}
+            start = latest.counters()
             usage = Usage([a.process.pid for a in agents] + [router_pid])
             time.sleep(duration_s)
             cpu, rss = usage.read()
             time.sleep(2.5)  # the telemetry covering the end of the window
-            with lock:
-                final = dict(latest)
+            final = latest.snapshot()
     finally:
         group.stop_all()
     ticks = sum(final[k].tick - start[k][0] for k in final if k in start)
@@ -249,12 +214,10 @@ def raw_case(n: int, rate_hz: float, size: int, duration_s: float) -> dict[str, 
     """Plain zenoh-python through a router in the agents' pattern, N processes."""
     tmp = Path(tempfile.mkdtemp(prefix="swarmform-scale-raw-"))
     group = ProcessGroup(tmp / "logs")
-    off = {"scouting": {"multicast": {"enabled": False}}}
     nodes: list[Any] = []
     try:
         endpoint, router_pid = start_router(group)
-        conf = json.dumps({"mode": "client", "connect": {"endpoints": [endpoint]}, **off})
-        import subprocess
+        conf = json.dumps(client_conf(endpoint))
 
         nodes = [
             subprocess.Popen(

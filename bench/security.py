@@ -31,7 +31,6 @@ import json
 import os
 import resource
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -41,13 +40,14 @@ from pathlib import Path
 from statistics import median
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from swarmform.config import SwarmConfig, load_config_text  # noqa: E402
-from swarmform.config.network import NetworkConfig  # noqa: E402
-from swarmform.config.security import SecurityConfig  # noqa: E402
-from swarmform.security import (  # noqa: E402
+from common import ROOT, free_port, proc_cpu_s, wait_port
+
+from swarmform.config import SwarmConfig, load_config_text
+from swarmform.config.network import NetworkConfig
+from swarmform.config.security import SecurityConfig
+from swarmform.security import (
     Identity,
     Signer,
     Verifier,
@@ -57,9 +57,8 @@ from swarmform.security import (  # noqa: E402
     session_config,
     write_zenoh_config,
 )
-from swarmform.transport import keys  # noqa: E402
+from swarmform.transport import keys
 
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAYLOAD_BYTES = 400
 
 NODE = textwrap.dedent(
@@ -99,27 +98,6 @@ NODE = textwrap.dedent(
 )
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def wait_port(port: int, timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError(f"nothing listens on 127.0.0.1:{port}")
-
-
-def proc_cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
-
-
 def swarm_of(n: int) -> SwarmConfig:
     agents = "".join(f'[[swarm.agents]]\nid = "uav{i + 1}"\n' for i in range(n))
     return load_config_text(
@@ -145,7 +123,7 @@ def run_case(
     )
     nodes: list[subprocess.Popen[bytes]] = []
     try:
-        wait_port(port)
+        wait_port(port, 20.0)
         net = NetworkConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"])
         for agent_id in swarm.agent_ids:
             cfg = session_config(net, security, Identity.agent(agent_id), swarm, key_dir)
