@@ -15,21 +15,24 @@ import pytest
 import zenoh
 
 from swarmform.config import load_config
-from swarmform.config.network import NetworkConfig
 from swarmform.io.metrics import consensus_errors
 from swarmform.io.trace import read_trace_csv
 from swarmform.sim import run_scenario
 from swarmform.transport import keys
 from swarmform.transport.bus import Bus
 from swarmform.transport.codec import encode
-from swarmform.transport.messages import Telemetry
 from tests.builders import agent_state
 from tests.conftest import free_port
 from tests.integration.swarm_helpers import (
     ROOT,
     launch,
+    launch_argv,
+    listener,
     metrics,
+    operator_argv,
+    port_open,
     processes_mentioning,
+    router,
     swarm_config,
     swarmform,
     wait_for,
@@ -87,17 +90,6 @@ def test_lossy_delayed_links_still_converge_without_collisions(tmp_path: Path) -
     assert 0.1 < dropped / (dropped + delivered) < 0.3
 
 
-def _telemetry_listener(swarm: str, endpoint: str) -> tuple[Bus, dict[str, Telemetry]]:
-    latest: dict[str, Telemetry] = {}
-    bus = Bus(NetworkConfig(mode="client", connect=[endpoint]), swarm=swarm, node_id="testprobe")
-
-    def on_telemetry(msg: Telemetry) -> None:
-        latest[msg.sender_id] = msg
-
-    bus.subscribe_telemetry(on_telemetry)
-    return bus, latest
-
-
 def test_killed_agent_is_noticed_quickly_and_survivors_keep_clearance(tmp_path: Path) -> None:
     swarm = f"kill{free_port()}"
     config_path = swarm_config(tmp_path, swarm)
@@ -108,77 +100,41 @@ def test_killed_agent_is_noticed_quickly_and_survivors_keep_clearance(tmp_path: 
         "[[step]]\nat_s = 0.5\nrate = { s_x = -1.0, s_y = -1.0 }\n",
         encoding="utf-8",
     )
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     out = tmp_path / "run"
-    net = ["--mode", "client", "--connect", endpoint]
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-    logs = tmp_path / "logs"
-    logs.mkdir()
-
-    def start(name: str, argv: list[str]) -> None:
-        procs[name] = subprocess.Popen(
-            argv, stdout=(logs / f"{name}.log").open("wb"), stderr=subprocess.STDOUT, cwd=ROOT
-        )
-
     probe: Bus | None = None
-    try:
-        start("router", swarmform("router", "--listen", endpoint))
-        assert wait_for(lambda: _port_open(port), 15.0)
-        start(
-            "monitor",
-            swarmform(
-                "monitor", "--config", str(config_path), "--out", str(out), "--no-plots", *net
-            ),
-        )
-        for agent_id in ("uav1", "uav2", "uav3", "uav4"):
-            start(
-                agent_id, swarmform("agent", "--config", str(config_path), "--id", agent_id, *net)
+    with router(tmp_path, 15.0) as (procs, endpoint, net):
+        try:
+            procs.start(
+                "monitor",
+                swarmform(
+                    "monitor", "--config", str(config_path), "--out", str(out), "--no-plots", *net
+                ),
             )
-        probe, latest = _telemetry_listener(swarm, endpoint)
-        assert wait_for(lambda: len(latest) == 4, 20.0), "agents did not come up"
-        start(
-            "operator",
-            swarmform(
-                "operator",
-                "--config",
-                str(config_path),
-                "--headless",
-                "--script",
-                str(script),
-                "--duration",
-                "30",
-                *net,
-            ),
-        )
-        assert wait_for(lambda: all(t.constraint_active for t in latest.values()), 20.0), (
-            "the formation never reached its constraints"
-        )
-        procs["uav4"].send_signal(signal.SIGKILL)
-        killed_at = time.monotonic()
-        noticed = wait_for(
-            lambda: all(
-                not latest[a].neighbours["uav4"].alive and latest[a].sent_time_s > killed_at
-                for a in ("uav1", "uav2", "uav3")
-            ),
-            5.0,
-            interval_s=0.01,
-        )
-        # Telemetry comes at 2 Hz, so the probe sees a detection up to 0.5 s late.
-        detection_s = time.monotonic() - killed_at
-        assert noticed and detection_s < 1.5 + 0.5, detection_s
-        time.sleep(4.0)  # survivors fly on with the dead agent as an obstacle
-        for name in ("operator", "uav1", "uav2", "uav3", "monitor"):
-            procs[name].send_signal(signal.SIGTERM)
-        for name in ("operator", "uav1", "uav2", "uav3", "monitor"):
-            assert procs[name].wait(30) == 0, (logs / f"{name}.log").read_text()[-2000:]
-    finally:
-        if probe is not None:
-            probe.close()
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            procs.start_agents(config_path, ("uav1", "uav2", "uav3", "uav4"), *net)
+            probe, _, latest = listener(swarm, endpoint)
+            assert wait_for(lambda: len(latest) == 4, 20.0), "agents did not come up"
+            procs.start("operator", operator_argv(config_path, script, 30, *net))
+            assert wait_for(lambda: all(t.constraint_active for t in latest.values()), 20.0), (
+                "the formation never reached its constraints"
+            )
+            procs.procs["uav4"].send_signal(signal.SIGKILL)
+            killed_at = time.monotonic()
+            noticed = wait_for(
+                lambda: all(
+                    not latest[a].neighbours["uav4"].alive and latest[a].sent_time_s > killed_at
+                    for a in ("uav1", "uav2", "uav3")
+                ),
+                5.0,
+                interval_s=0.01,
+            )
+            # Telemetry comes at 2 Hz, so the probe sees a detection up to 0.5 s late.
+            detection_s = time.monotonic() - killed_at
+            assert noticed and detection_s < 1.5 + 0.5, detection_s
+            time.sleep(4.0)  # survivors fly on with the dead agent as an obstacle
+            procs.stop("operator", "uav1", "uav2", "uav3", "monitor")
+        finally:
+            if probe is not None:
+                probe.close()
     trace = read_trace_csv(out / "trace.csv")
     data = trace.arrays()
     true_m = data["true_m"][:, :3, :]  # survivors only
@@ -190,27 +146,15 @@ def test_killed_agent_is_noticed_quickly_and_survivors_keep_clearance(tmp_path: 
             assert distance_m.min() > bound_m, (a, b, distance_m.min())
 
 
-def _port_open(port: int) -> bool:
-    import socket
-
-    with socket.socket() as sock:
-        sock.settimeout(0.2)
-        return sock.connect_ex(("127.0.0.1", port)) == 0
-
-
 def test_hostile_publisher_is_counted_and_changes_nothing(tmp_path: Path) -> None:
     swarm = f"hostile{free_port()}"
     config_path = swarm_config(tmp_path, swarm)
     port = free_port()
     out = tmp_path / "run"
     launcher = subprocess.Popen(
-        swarmform(
-            "launch",
-            str(config_path),
-            "--out",
-            str(out),
-            "--quiet",
-            "--no-plots",
+        launch_argv(
+            config_path,
+            out,
             "--router-port",
             str(port),
             "--insecure",  # the codec's own defences, with nothing in front of them
@@ -220,7 +164,7 @@ def test_hostile_publisher_is_counted_and_changes_nothing(tmp_path: Path) -> Non
         cwd=ROOT,
     )
     try:
-        assert wait_for(lambda: _port_open(port), 20.0)
+        assert wait_for(lambda: port_open(port), 20.0)
         conf = zenoh.Config.from_json5(
             json.dumps(
                 {
@@ -284,7 +228,7 @@ def test_two_swarms_on_one_router_do_not_interfere(tmp_path: Path) -> None:
         stderr=subprocess.DEVNULL,
     )
     try:
-        assert wait_for(lambda: _port_open(port), 15.0)
+        assert wait_for(lambda: port_open(port), 15.0)
         north = swarm_config(tmp_path, f"north{port}")
         east = swarm_config(
             tmp_path,
@@ -296,13 +240,9 @@ def test_two_swarms_on_one_router_do_not_interfere(tmp_path: Path) -> None:
         )
         runs = [
             subprocess.Popen(
-                swarmform(
-                    "launch",
-                    str(cfg),
-                    "--out",
-                    str(tmp_path / cfg.stem),
-                    "--quiet",
-                    "--no-plots",
+                launch_argv(
+                    cfg,
+                    tmp_path / cfg.stem,
                     "--router",
                     endpoint,
                     "--insecure",  # a plain router this launch did not start
@@ -335,16 +275,7 @@ def test_sigint_stops_every_process_cleanly(tmp_path: Path) -> None:
     config_path = swarm_config(tmp_path, f"sigint{free_port()}")
     out = tmp_path / "run"
     launcher = subprocess.Popen(
-        swarmform(
-            "launch",
-            str(config_path),
-            "--out",
-            str(out),
-            "--quiet",
-            "--no-plots",
-            "--duration",
-            "120",
-        ),
+        launch_argv(config_path, out, "--duration", "120"),
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -10,102 +10,38 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from swarmform.config import load_config, load_config_text
-from swarmform.config.network import NetworkConfig
 from swarmform.io.metrics import compute_metrics
 from swarmform.io.observer import SwarmObserver
 from swarmform.io.trace import read_trace_csv
-from swarmform.transport.bus import Bus
-from swarmform.transport.messages import AgentState, Telemetry
+from tests.builders import swarm_toml
 from tests.conftest import free_port
-from tests.integration.swarm_helpers import ROOT, swarm_config, swarmform, wait_for
+from tests.integration.swarm_helpers import (
+    listener,
+    operator_argv,
+    router,
+    swarm_config,
+    swarmform,
+    wait_for,
+)
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
-def _port_open(port: int) -> bool:
-    import socket
-
-    with socket.socket() as sock:
-        sock.settimeout(0.2)
-        return sock.connect_ex(("127.0.0.1", port)) == 0
+W_MSR = '[controller]\nconsensus = "wmsr"\nwmsr_f = 1\nconsensus_gain = 4.0\n'
+NOISELESS = "[sim]\nestimate_noise = false\n"
 
 
-class Processes:
-    """Started subprocesses with their logs; everything left running is killed at the end."""
-
-    def __init__(self, logs: Path) -> None:
-        self.logs = logs
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
-        logs.mkdir(parents=True, exist_ok=True)
-
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
-        self.procs[name] = subprocess.Popen(
-            argv, stdout=(self.logs / f"{name}.log").open("wb"), stderr=subprocess.STDOUT, cwd=ROOT
-        )
-        return self.procs[name]
-
-    def log(self, name: str) -> str:
-        return (self.logs / f"{name}.log").read_text(errors="replace")
-
-    def stop(self, *names: str) -> None:
-        for name in names:
-            self.procs[name].send_signal(signal.SIGTERM)
-        for name in names:
-            assert self.procs[name].wait(30) == 0, self.log(name)[-3000:]
-
-    def kill_all(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-
-
-@contextmanager
-def router(tmp_path: Path) -> Iterator[tuple[Processes, str, list[str]]]:
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    procs = Processes(tmp_path / "logs")
-    try:
-        procs.start("router", swarmform("router", "--listen", endpoint))
-        assert wait_for(lambda: _port_open(port), 30.0), procs.log("router")[-2000:]
-        yield procs, endpoint, ["--mode", "client", "--connect", endpoint]
-    finally:
-        procs.kill_all()
-
-
-def _listener(swarm: str, endpoint: str) -> tuple[Bus, list[AgentState], dict[str, Telemetry]]:
-    states: list[AgentState] = []
-    telemetry: dict[str, Telemetry] = {}
-    bus = Bus(NetworkConfig(mode="client", connect=[endpoint]), swarm=swarm, node_id="testprobe")
-    bus.subscribe_states(states.append)
-    bus.subscribe_telemetry(lambda t: telemetry.__setitem__(t.sender_id, t))
-    return bus, states, telemetry
-
-
-SEVEN = """
-[swarm]
-name = "{name}"
-shape = "circle"
-initial_eta = [0.0, 10.0, 10.0, 0.0, 0.0]
-{agents}
-[controller]
-consensus = "wmsr"
-wmsr_f = 1
-consensus_gain = 4.0
-[sim]
-estimate_noise = false
-"""
+def seven(name: str, ids: list[str]) -> str:
+    """The W-MSR (F = 1) circle of `ids`, without estimate noise."""
+    return swarm_toml(name, ids, shape="circle", extra=W_MSR + NOISELESS)
 
 HOSTILE = """
 import sys, time
@@ -155,9 +91,8 @@ def test_a_member_publishing_arbitrary_states_cannot_move_the_others(tmp_path: P
     agents stay within 0.1 of each other and out of each other's ε."""
     name = f"wmsr{free_port()}"
     ids = [f"uav{k}" for k in range(1, 8)]
-    agents = "".join(f'[[swarm.agents]]\nid = "{i}"\n' for i in ids)
     config_path = tmp_path / "seven.toml"
-    config_path.write_text(SEVEN.format(name=name, agents=agents), encoding="utf-8")
+    config_path.write_text(seven(name, ids), encoding="utf-8")
     honest = [i for i in ids if i != "uav2"]
     script = tmp_path / "script.toml"
     script.write_text(
@@ -167,28 +102,11 @@ def test_a_member_publishing_arbitrary_states_cannot_move_the_others(tmp_path: P
     )
     duration_s = 15.0
     with router(tmp_path) as (procs, endpoint, net):
-        probe, states, telemetry = _listener(name, endpoint)
+        probe, states, telemetry = listener(name, endpoint)
         try:
-            for agent_id in honest:
-                procs.start(
-                    agent_id,
-                    swarmform("agent", "--config", str(config_path), "--id", agent_id, *net),
-                )
+            procs.start_agents(config_path, honest, *net)
             assert wait_for(lambda: set(honest) <= set(telemetry), 30.0), "agents did not come up"
-            procs.start(
-                "operator",
-                swarmform(
-                    "operator",
-                    "--config",
-                    str(config_path),
-                    "--headless",
-                    "--script",
-                    str(script),
-                    "--duration",
-                    "120",
-                    *net,
-                ),
-            )
+            procs.start("operator", operator_argv(config_path, script, 120, *net))
             assert wait_for(
                 lambda: all(telemetry[a].mode == "active" for a in honest), 60.0
             ), "the operator did not activate the swarm"
@@ -201,9 +119,7 @@ def test_a_member_publishing_arbitrary_states_cannot_move_the_others(tmp_path: P
             probe.close()
     assert "sent" in procs.log("hostile")
     # The honest agents as a monitor sees them (the hostile states are not among them).
-    observer_config = load_config_text(
-        SEVEN.format(name=name, agents="".join(f'[[swarm.agents]]\nid = "{i}"\n' for i in honest))
-    )
+    observer_config = load_config_text(seven(name, honest))
     observer = SwarmObserver(observer_config)
     frames = 0
     for msg in sorted(states, key=lambda s: s.sent_time_s):
@@ -245,7 +161,7 @@ def test_an_agent_whose_tick_raises_holds_and_lands(tmp_path: Path) -> None:
     name = f"fault{free_port()}"
     config_path = swarm_config(tmp_path, name)
     with router(tmp_path) as (procs, endpoint, net):
-        probe, states, telemetry = _listener(name, endpoint)
+        probe, states, telemetry = listener(name, endpoint)
         try:
             agent = procs.start(
                 "uav1",
@@ -297,7 +213,7 @@ def test_the_monitor_does_not_freeze_on_a_stopped_agent(tmp_path: Path) -> None:
     )
     ids = ("uav1", "uav2", "uav3", "uav4")
     with router(tmp_path) as (procs, endpoint, net):
-        probe, states, telemetry = _listener(name, endpoint)
+        probe, states, telemetry = listener(name, endpoint)
         try:
             procs.start(
                 "monitor",
@@ -305,26 +221,9 @@ def test_the_monitor_does_not_freeze_on_a_stopped_agent(tmp_path: Path) -> None:
                     "monitor", "--config", str(config_path), "--out", str(out), "--no-plots", *net
                 ),
             )
-            for agent_id in ids:
-                procs.start(
-                    agent_id,
-                    swarmform("agent", "--config", str(config_path), "--id", agent_id, *net),
-                )
+            procs.start_agents(config_path, ids, *net)
             assert wait_for(lambda: set(ids) <= set(telemetry), 30.0), "agents did not come up"
-            procs.start(
-                "operator",
-                swarmform(
-                    "operator",
-                    "--config",
-                    str(config_path),
-                    "--headless",
-                    "--script",
-                    str(script),
-                    "--duration",
-                    "60",
-                    *net,
-                ),
-            )
+            procs.start("operator", operator_argv(config_path, script, 60, *net))
 
             def newest_t_y(agent_id: str) -> float:
                 mine = next((m for m in reversed(states) if m.sender_id == agent_id), None)
