@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import socket
 from collections.abc import Callable
+from typing import TypeVar
 
 import pytest
 
 from tests.system.sitl import ArduPilotBinary, Px4Binary, find_ardupilot, find_px4
+
+T = TypeVar("T")
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -29,19 +32,22 @@ def udp_port() -> Callable[[], int]:
     return lambda: free_port(socket.SOCK_DGRAM)
 
 
+def found_or_skip(found: T | None, why: str) -> T:
+    """`found`, or skip the test saying `why`."""
+    if found is None:
+        pytest.skip(why)
+    return found
+
+
 @pytest.fixture
 def ardupilot_sitl() -> ArduPilotBinary:
     """The ArduCopter SITL binary (`ARDUPILOT_SITL` or ../shared/sitl/arducopter), else skip."""
-    found = find_ardupilot()
-    if found is None:
-        pytest.skip("no ArduCopter SITL: set ARDUPILOT_SITL or provide ../shared/sitl/arducopter")
-    return found
+    why = "no ArduCopter SITL: set ARDUPILOT_SITL or provide ../shared/sitl/arducopter"
+    return found_or_skip(find_ardupilot(), why)
 
 
 @pytest.fixture
 def px4_sitl() -> Px4Binary:
     """The PX4 SITL binary (`PX4_SITL` or ../shared/sitl/px4/bin/px4), else skip."""
-    found = find_px4()
-    if found is None:
-        pytest.skip("no PX4 SITL: set PX4_SITL or provide ../shared/sitl/px4/bin/px4")
-    return found
+    why = "no PX4 SITL: set PX4_SITL or provide ../shared/sitl/px4/bin/px4"
+    return found_or_skip(find_px4(), why)

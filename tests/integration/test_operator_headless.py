@@ -10,7 +10,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -21,6 +21,7 @@ from swarmform.transport.bus import Bus
 from swarmform.transport.messages import ModeCommand, RateCommand, Telemetry
 from tests.builders import telemetry as build_telemetry
 from tests.conftest import free_port
+from tests.integration.swarm_helpers import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 REPO = Path(__file__).resolve().parents[2]
@@ -36,15 +37,6 @@ at_s = 1.0
 command = "shape"
 shape = "line"
 """
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 class Inbox:

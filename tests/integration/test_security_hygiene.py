@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 
 import pytest
 import zenoh
@@ -23,20 +22,12 @@ from swarmform.transport.codec import encode
 from swarmform.transport.messages import AgentState
 from tests.builders import agent_state as state
 from tests.conftest import free_port
+from tests.integration.swarm_helpers import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 SWARM = "hyg"
 MEMBERS = ("uav1", "uav2")
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 class Links:

@@ -42,6 +42,7 @@ from swarmform.security import (
 )
 from swarmform.transport import keys
 from tests.conftest import free_port
+from tests.integration.swarm_helpers import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
@@ -51,15 +52,6 @@ SWARM: SwarmConfig = load_config_text(
 ).swarm
 UAV2, UAV3 = Identity.agent("uav2"), Identity.agent("uav3")
 OPERATOR, MONITOR = Identity(Role.OPERATOR), Identity(Role.MONITOR)
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def publish_until(publish: Callable[[], None], predicate: Callable[[], bool]) -> bool:
