@@ -69,6 +69,7 @@ from numpy.typing import NDArray
 from swarmform.config.models import ETA_FIELDS, SwarmformConfig
 from swarmform.io.metrics import chance_bound_m, consensus_errors
 from swarmform.io.monitor import ObservableSwarm
+from swarmform.io.outline import outline
 from swarmform.io.palette import agent_colours
 from swarmform.transport.messages import AgentState, Message, Telemetry
 
@@ -115,23 +116,6 @@ def _yaw(phi_rad: float) -> Quaternion:
 
 def _pose(x_m: float, y_m: float, z_m: float, phi_rad: float = 0.0) -> Pose:
     return Pose(position=Vector3(x=x_m, y=y_m, z=z_m), orientation=_yaw(phi_rad))
-
-
-def _hull(points: FloatArray) -> FloatArray | None:
-    """Convex hull of the points, closed; the segment's ends when they are collinear."""
-    known = points[np.isfinite(points).all(axis=1)]
-    if len(known) < 2:
-        return None
-    if len(known) >= 3:
-        from scipy.spatial import ConvexHull, QhullError
-
-        try:
-            ring = known[ConvexHull(known).vertices]
-            return np.vstack([ring, ring[:1]])
-        except QhullError:
-            pass
-    order = np.lexsort((known[:, 1], known[:, 0]))
-    return known[[order[0], order[-1]]]
 
 
 def eta_schema(agent_ids: tuple[str, ...]) -> dict[str, Any]:
@@ -420,7 +404,7 @@ class SwarmScene:
         return entities
 
     def _formation_entity(self, reference: FloatArray, stamp: Timestamp) -> SceneEntity:
-        ring = _hull(reference)
+        ring = outline(reference)
         lines = []
         if ring is not None:
             z = self._altitude_m
@@ -471,19 +455,7 @@ class SwarmScene:
                     text=f"{margin:+.2f} m",
                 )
             )
-        lines = (
-            [
-                LinePrimitive(
-                    type=LinePrimitiveLineType.LineList,
-                    thickness=6.0,
-                    scale_invariant=True,
-                    points=points,
-                    colors=colours,
-                )
-            ]
-            if points
-            else []
-        )
+        lines = _line_list(points, colours, 6.0)
         return SceneEntity(timestamp=stamp, frame_id=WORLD, id="bounds", lines=lines, texts=texts)
 
     def _link_entity(
@@ -526,20 +498,27 @@ class SwarmScene:
                     Point3(x=float(mid[0]), y=float(mid[1]), z=z),
                 ]
                 colours += [_colour(rgb, 0.7), _colour(rgb, 0.7)]
-        lines = (
-            [
-                LinePrimitive(
-                    type=LinePrimitiveLineType.LineList,
-                    thickness=1.5,
-                    scale_invariant=True,
-                    points=points,
-                    colors=colours,
-                )
-            ]
-            if points
-            else []
+        return SceneEntity(
+            timestamp=stamp, frame_id=WORLD, id="links", lines=_line_list(points, colours, 1.5)
         )
-        return SceneEntity(timestamp=stamp, frame_id=WORLD, id="links", lines=lines)
+
+
+def _line_list(
+    points: list[Point3], colours: list[Color], thickness: float
+) -> list[LinePrimitive]:
+    """Segments between successive pairs of `points`, one colour a point; none without
+    points (a primitive with no points is not drawn anyway, but costs the message)."""
+    if not points:
+        return []
+    return [
+        LinePrimitive(
+            type=LinePrimitiveLineType.LineList,
+            thickness=thickness,
+            scale_invariant=True,
+            points=points,
+            colors=colours,
+        )
+    ]
 
 
 def _finite(value: float) -> float | None:

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from swarmform.config.models import ETA_FIELDS, GoalConfig, ScriptStep, SwarmformConfig
 from swarmform.io.metrics import chance_bound_m
+from swarmform.io.outline import outline
 from swarmform.io.palette import agent_colours
 from swarmform.io.trace import Trace, TraceArrays
 
@@ -100,25 +101,6 @@ def _centre(positions: FloatArray) -> FloatArray:
     return centre
 
 
-def _outline(points: FloatArray) -> FloatArray | None:
-    """The formation's outline: the convex hull of the known positions, closed."""
-    known = points[np.isfinite(points).all(axis=1)]
-    if len(known) < 2:
-        return None
-    if len(known) >= 3:
-        from scipy.spatial import ConvexHull, QhullError
-
-        try:
-            hull = ConvexHull(known)
-        except QhullError:  # collinear: the line's extent
-            pass
-        else:
-            ring = known[hull.vertices]
-            return np.vstack([ring, ring[:1]])
-    order = np.lexsort((known[:, 1], known[:, 0]))
-    return known[[order[0], order[-1]]]
-
-
 def draw_goal(ax: Axes, goal: GoalConfig | None) -> None:
     if goal is None:
         return
@@ -176,7 +158,7 @@ def draw_trajectories(
         ax.add_patch(Circle((obstacle.x_m, obstacle.y_m), obstacle.radius_m, color="0.2", zorder=2))
     draw_goal(ax, config.scenario.goal if config.scenario is not None else None)
     for k in np.unique(np.linspace(0, len(times_s) - 1, SNAPSHOTS).round().astype(int)):
-        ring = _outline(positions[k])
+        ring = outline(positions[k])
         if ring is None:
             continue
         ax.fill(ring[:, 0], ring[:, 1], color="0.5", alpha=0.08, zorder=0)
