@@ -334,6 +334,20 @@ class RateSetting(_Strict):
         return (self.phi, self.s_x, self.s_y, self.t_x, self.t_y)
 
 
+ScenarioCommand = Literal[
+    "activate",
+    "takeoff",
+    "land",
+    "hold",
+    "resume",
+    "shape",
+    "estop",
+    "next_shape",
+    "previous_shape",
+]
+"""What a script step may command."""
+
+
 class ScriptStep(_Strict):
     """One line of an operator script: at `at_s`, send `command` and/or start holding `rate`.
 
@@ -343,20 +357,7 @@ class ScriptStep(_Strict):
     """
 
     at_s: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-    command: (
-        Literal[
-            "activate",
-            "takeoff",
-            "land",
-            "hold",
-            "resume",
-            "shape",
-            "estop",
-            "next_shape",
-            "previous_shape",
-        ]
-        | None
-    ) = None
+    command: ScenarioCommand | None = None
     shape: Literal["grid", "line", "circle", "triangle"] | None = None
     rate: RateSetting | None = None
     deadman: bool = True

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 
+from swarmform.config.models import ScenarioCommand, SwarmformConfig
 from swarmform.config.models import ScriptStep as ConfigStep
-from swarmform.config.models import SwarmformConfig
 from swarmform.console.mapping import PARAMETERS
 from swarmform.console.script import Recorder as ScriptRecorder
 from swarmform.console.script import ScriptStep
@@ -28,17 +28,7 @@ from swarmform.transport.codec import Rejection
 from swarmform.transport.keys import KeyKind
 from swarmform.transport.messages import AgentState, ModeCommand, RateCommand
 
-SCENARIO_COMMANDS = (
-    "activate",
-    "takeoff",
-    "land",
-    "hold",
-    "resume",
-    "shape",
-    "estop",
-    "next_shape",
-    "previous_shape",
-)
+SCENARIO_COMMANDS: tuple[str, ...] = get_args(ScenarioCommand)
 """What a `[[scenario.step]]` may command (config.models.ScriptStep)."""
 
 
