@@ -64,3 +64,10 @@ def swarm_toml(
     for agent_id in ids:
         lines += ["[[swarm.agents]]", f'id = "{agent_id}"']
     return "\n".join(lines) + "\n" + extra.lstrip("\n")
+
+
+def script_toml(*steps: tuple[float, str], table: str = "step") -> str:
+    """An operator script: one `[[table]]` per (at_s, body), `body` its other TOML lines
+    (`'command = "activate"'`, `"rate = {t_y = 1.0}"`). `table="scenario.step"` for a
+    config's `[scenario]` script."""
+    return "".join(f"\n[[{table}]]\nat_s = {at_s}\n{body}" for at_s, body in steps) + "\n"

@@ -42,6 +42,7 @@ from swarmform.console.tui import OperatorApp
 from swarmform.runtime.clock import WallClock
 from swarmform.transport.bus import Bus
 from swarmform.transport.messages import AgentState, ModeCommand, RateCommand, Telemetry
+from tests.builders import script_toml
 from tests.conftest import free_port
 from tests.integration.swarm_helpers import ROOT, swarmform, wait_for
 
@@ -285,20 +286,12 @@ def median_step(states: list[AgentState], index: int, lo: float, hi: float) -> f
 # --------------------------------------------------------------------------- 1
 
 
-ROTATE_SCALE = """
-[[step]]
-at_s = 0
-command = "activate"
-[[step]]
-at_s = 0.5
-rate = {phi = 0.2}
-[[step]]
-at_s = 3.5
-rate = {s_x = 1.0}
-[[step]]
-at_s = 5.5
-rate = {}
-"""
+ROTATE_SCALE = script_toml(
+    (0, 'command = "activate"'),
+    (0.5, "rate = {phi = 0.2}"),
+    (3.5, "rate = {s_x = 1.0}"),
+    (5.5, "rate = {}"),
+)
 
 
 def test_scripted_operator_rotates_and_scales_the_live_consensus(
@@ -369,14 +362,7 @@ def test_scripted_operator_rotates_and_scales_the_live_consensus(
 # --------------------------------------------------------------------------- 2
 
 
-ROTATE_FOREVER = """
-[[step]]
-at_s = 0
-command = "activate"
-[[step]]
-at_s = 0.3
-rate = {phi = 0.2}
-"""
+ROTATE_FOREVER = script_toml((0, 'command = "activate"'), (0.3, "rate = {phi = 0.2}"))
 
 
 @pytest.mark.parametrize("failsafe", ["hold", "land"])
@@ -476,15 +462,7 @@ def test_killed_operator_agents_hold_then_run_the_failsafe(
 # --------------------------------------------------------------------------- 3
 
 
-SHAPE_LINE = """
-[[step]]
-at_s = 0
-command = "activate"
-[[step]]
-at_s = 0.5
-command = "shape"
-shape = "line"
-"""
+SHAPE_LINE = script_toml((0, 'command = "activate"'), (0.5, 'command = "shape"\nshape = "line"'))
 
 
 def base_point(state: AgentState) -> np.ndarray:
@@ -567,14 +545,7 @@ def test_shape_change_is_applied_by_all_agents_at_the_same_instant(
 # --------------------------------------------------------------------------- 4
 
 
-TUI_SCRIPT = """
-[[step]]
-at_s = 0
-command = "activate"
-[[step]]
-at_s = 0.5
-rate = {t_y = 0.5, phi = 0.05}
-"""
+TUI_SCRIPT = script_toml((0, 'command = "activate"'), (0.5, "rate = {t_y = 0.5, phi = 0.05}"))
 
 
 def screen_text(app: OperatorApp) -> str:

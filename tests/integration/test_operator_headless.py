@@ -19,24 +19,18 @@ from swarmform.config.network import NetworkConfig
 from swarmform.console.script import load_script
 from swarmform.transport.bus import Bus
 from swarmform.transport.messages import ModeCommand, RateCommand, Telemetry
+from tests.builders import script_toml
 from tests.builders import telemetry as build_telemetry
 from tests.conftest import free_port
 from tests.integration.swarm_helpers import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 REPO = Path(__file__).resolve().parents[2]
-SCRIPT = """
-[[step]]
-at_s = 0
-command = "activate"
-[[step]]
-at_s = 0.5
-rate = {t_y = 1.0, phi = 0.1}
-[[step]]
-at_s = 1.0
-command = "shape"
-shape = "line"
-"""
+SCRIPT = script_toml(
+    (0, 'command = "activate"'),
+    (0.5, "rate = {t_y = 1.0, phi = 0.1}"),
+    (1.0, 'command = "shape"\nshape = "line"'),
+)
 
 
 class Inbox:

@@ -28,6 +28,7 @@ from swarmform.netem import network_emulator_from_arg
 from swarmform.sim import run_scenario
 from swarmform.transport.bus import Bus
 from swarmform.transport.messages import AgentState
+from tests.builders import script_toml
 from tests.conftest import free_port
 from tests.integration.swarm_helpers import ROOT, swarmform, wait_for
 
@@ -35,27 +36,15 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 AGENTS = ("uav1", "uav2", "uav3", "uav4")
 EXPECTED = ["idle", "active", "failsafe_hold", "active", "landing", "landed"]
-SCRIPT = """
-[[scenario.step]]
-at_s = 0.0
-command = "takeoff"
-[[scenario.step]]
-at_s = 1.0
-command = "activate"
-[[scenario.step]]
-at_s = 1.5
-rate = { t_y = 0.5 }
-[[scenario.step]]
-at_s = 4.0
-command = "shape"
-shape = "line"
-[[scenario.step]]
-at_s = 10.0
-rate = { t_y = 0.0 }
-[[scenario.step]]
-at_s = 26.0
-command = "land"
-"""
+SCRIPT = script_toml(
+    (0.0, 'command = "takeoff"'),
+    (1.0, 'command = "activate"'),
+    (1.5, "rate = { t_y = 0.5 }"),
+    (4.0, 'command = "shape"\nshape = "line"'),
+    (10.0, "rate = { t_y = 0.0 }"),
+    (26.0, 'command = "land"'),
+    table="scenario.step",
+)
 OPERATOR_CUT = """
 description = "the operator's links are cut from 18 s to 24 s"
 default = ""
