@@ -27,6 +27,7 @@ from swarmform.transport.messages import Telemetry  # noqa: E402
 __all__ = [
     "ROOT",
     "LatestTelemetry",
+    "agent_argv",
     "client_conf",
     "free_port",
     "proc_cpu_s",
@@ -76,6 +77,13 @@ def swarm_toml(name: str, n: int, rate_hz: float, state_rate_hz: float | None = 
         telemetry_rate_hz = 1.0
         """
     )
+
+
+def agent_argv(config: Path, agent_id: str, *extra: str) -> list[str]:
+    """`swarmform agent` flying `config` as `agent_id` at once (`--autostart`), logging only
+    warnings, with `extra` (network, security) arguments."""
+    argv = ["--config", str(config), "--id", agent_id, "--autostart", "--log-level", "WARNING"]
+    return [*CLI, "agent", *argv, *extra]
 
 
 def proc_cpu_s(pid: int) -> float:

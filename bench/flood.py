@@ -36,8 +36,8 @@ sys.path.insert(0, str(HERE))
 
 import zenoh  # noqa: E402
 from common import (  # noqa: E402
-    CLI,
     LatestTelemetry,
+    agent_argv,
     client_conf,
     free_port,
     proc_usage,
@@ -124,8 +124,7 @@ def run(root: Path, n: int, rate_hz: float, flood_hz: float, duration_s: float) 
         net = ["--mode", "client", "--connect", endpoint]
         insecure = ["--insecure"] if (root / "swarmform/security/process.py").exists() else []
         for i in range(n):
-            argv = [*CLI, "agent", "--config", str(config), "--id", f"a{i}", "--autostart"]
-            argv += ["--log-level", "WARNING", *net, *insecure]
+            argv = agent_argv(config, f"a{i}", *net, *insecure)
             procs.append(subprocess.Popen(argv, stdout=quiet, stderr=quiet, env=env, cwd=root))
         latest = LatestTelemetry()
         probe = NetworkConfig(mode="client", connect=[endpoint])

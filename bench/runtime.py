@@ -37,10 +37,10 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import (
-    CLI,
     ROOT,
     SCOUTING_OFF,
     LatestTelemetry,
+    agent_argv,
     client_conf,
     free_port,
     proc_usage,
@@ -101,18 +101,7 @@ def run_case(
         for i in range(n):
             agents.append(
                 subprocess.Popen(
-                    [
-                        *CLI,
-                        "agent",
-                        "--config",
-                        str(config),
-                        "--id",
-                        f"a{i}",
-                        "--autostart",
-                        "--log-level",
-                        "WARNING",
-                        *nets[i],
-                    ],
+                    agent_argv(config, f"a{i}", *nets[i]),
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
                 )

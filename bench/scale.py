@@ -41,7 +41,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import ROOT, LatestTelemetry, client_conf, free_port, swarm_toml
+from common import ROOT, LatestTelemetry, agent_argv, client_conf, free_port, swarm_toml
 
 from swarmform.deploy.launch import (
     ROUTER_READY_LINE,
@@ -124,17 +124,8 @@ def agents_case(
         agents = [
             group.start(
                 agent_id,
-                swarmform_argv(
-                    "agent",
-                    "--config",
-                    str(config_path),
-                    "--id",
-                    agent_id,
-                    "--autostart",
-                    "--insecure",
-                    "--log-level",
-                    "WARNING",
-                    *network_argv(network.agents[agent_id]),
+                agent_argv(
+                    config_path, agent_id, "--insecure", *network_argv(network.agents[agent_id])
                 ),
             )
             for agent_id in config.swarm.agent_ids
