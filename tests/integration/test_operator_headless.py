@@ -10,7 +10,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,31 +19,18 @@ from swarmform.config.network import NetworkConfig
 from swarmform.console.script import load_script
 from swarmform.transport.bus import Bus
 from swarmform.transport.messages import ModeCommand, RateCommand, Telemetry
+from tests.builders import script_toml
+from tests.builders import telemetry as build_telemetry
 from tests.conftest import free_port
+from tests.integration.swarm_helpers import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 REPO = Path(__file__).resolve().parents[2]
-SCRIPT = """
-[[step]]
-at_s = 0
-command = "activate"
-[[step]]
-at_s = 0.5
-rate = {t_y = 1.0, phi = 0.1}
-[[step]]
-at_s = 1.0
-command = "shape"
-shape = "line"
-"""
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(0.01)
-    return True
+SCRIPT = script_toml(
+    (0, 'command = "activate"'),
+    (0.5, "rate = {t_y = 1.0, phi = 0.1}"),
+    (1.0, 'command = "shape"\nshape = "line"'),
+)
 
 
 class Inbox:
@@ -96,16 +83,13 @@ def operator_proc(endpoint: str, *extra: str) -> subprocess.Popen[bytes]:
 
 
 def telemetry(seq: int, acked: int | None) -> Telemetry:
-    return Telemetry(
-        sender_id="a1",
-        seq=seq,
-        sent_time_s=0.0,
+    return build_telemetry(
+        "a1",
+        seq,
         mode="active",
         armed=True,
         airborne=True,
         tick=seq,
-        missed_ticks=0,
-        tick_jitter_p99_s=0.0,
         last_mode_seq_acked=acked,
         mode_seqs_acked=() if acked is None else (acked,),
     )
