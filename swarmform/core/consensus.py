@@ -23,10 +23,12 @@ Papachristodoulou & Allgöwer 2010). ``consensus_convexity_number`` is that prod
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
-from swarmform.core.transform import PHI, wrap_angle, wrap_angles
+from swarmform.core.transform import PHI, TWO_PI
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -50,8 +52,6 @@ def consensus_term(
     Returns the (5,) term (to be *subtracted* from the rate) and the number of rows used
     (before any trimming).
     """
-    if trim_f == 0 and neighbour_etas.shape[0] <= SMALL_ROWS:
-        return _linear_floats(eta_i, neighbour_etas, mask, index, gain, normalise)
     used = np.array(mask, dtype=bool, copy=True)
     used[index] = False
     rows = neighbour_etas[used]
@@ -59,46 +59,14 @@ def consensus_term(
     if count == 0:
         return np.zeros(5), 0
     diff = eta_i - rows
-    diff[:, PHI] = wrap_angles(diff[:, PHI])
+    d_phi = diff[:, PHI]
+    diff[:, PHI] = math.pi - np.mod(math.pi - d_phi, TWO_PI)
     if trim_f > 0:
         return _trimmed(diff, gain, normalise, trim_f), count
     total: FloatArray = diff.sum(axis=0)
     scale = gain / count if normalise else gain
     out: FloatArray = total * scale
     return out, count
-
-
-SMALL_ROWS = 8
-"""Up to this many rows the linear sum runs on Python floats (`_linear_floats`)."""
-
-
-def _linear_floats(
-    eta_i: FloatArray,
-    neighbour_etas: FloatArray,
-    mask: BoolArray,
-    index: int,
-    gain: float,
-    normalise: bool,
-) -> tuple[FloatArray, int]:
-    """The linear eq. 10 sum of :func:`consensus_term` on Python floats: the same operations
-    in the same order (row by row, as numpy reduces over rows), so the same bits; a few
-    numpy calls on a (3,5) array cost more than the arithmetic."""
-    own = np.asarray(eta_i, dtype=np.float64).tolist()
-    total: list[float] | None = None
-    count = 0
-    for j, (row, use) in enumerate(
-        zip(neighbour_etas.tolist(), np.asarray(mask).tolist(), strict=True)
-    ):
-        if not use or j == index:
-            continue
-        diff = [a - b for a, b in zip(own, row, strict=True)]
-        diff[PHI] = wrap_angle(diff[PHI])
-        total = diff if total is None else [a + b for a, b in zip(total, diff, strict=True)]
-        count += 1
-    if total is None:
-        return np.zeros(5), 0
-    scale = gain / count if normalise else gain
-    return np.array([v * scale for v in total]), count
 
 
 def _trimmed(diff: FloatArray, gain: float, normalise: bool, trim_f: int) -> FloatArray:

@@ -169,27 +169,3 @@ def test_a_convex_update_never_leaves_the_range_of_the_copies_through_delay(dela
         assert np.ptp(values[-1]) < 1e-6
     paper = _delayed_run(4, 4.0, False, delay, 300)
     assert paper.min() < paper[0].min() - 1e-3 or paper.max() > paper[0].max() + 1e-3
-
-
-def test_the_float_path_is_the_array_path_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Small swarms sum eq. 10 on Python floats (`SMALL_ROWS`); forcing the array path on the
-    same inputs must give the same bits, angles across the seam, masks and scales included."""
-    import swarmform.core.consensus as consensus
-
-    rng = np.random.default_rng(11)
-    cases = []
-    for _ in range(300):
-        n = int(rng.integers(1, consensus.SMALL_ROWS + 1))
-        etas = rng.normal(size=(n, 5)) * 10.0 ** rng.integers(-6, 4, size=(n, 5))
-        etas[:, 0] = rng.uniform(-3.5 * math.pi, 3.5 * math.pi, size=n)
-        mask = rng.random(n) < 0.7
-        i = int(rng.integers(0, n))
-        gain, normalise = float(rng.uniform(0.0, 5.0)), bool(rng.integers(0, 2))
-        cases.append((etas[i].copy(), etas, mask, i, gain, normalise))
-    floats = [consensus_term(*case) for case in cases]
-    monkeypatch.setattr(consensus, "SMALL_ROWS", 0)
-    arrays = [consensus_term(*case) for case in cases]
-    for (term_f, count_f), (term_a, count_a) in zip(floats, arrays, strict=True):
-        assert count_f == count_a
-        assert np.array_equal(term_f, term_a)
-    assert any(count > 0 for _, count in floats) and any(count == 0 for _, count in floats)
