@@ -77,7 +77,7 @@ from numpy.typing import NDArray
 
 from swarmform.core.chance import lambda_max, pair_covariance, required_distance_m
 from swarmform.core.projection import project_exact_rows
-from swarmform.core.real import Real
+from swarmform.core.real import Real, floats
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -225,10 +225,11 @@ def provably_clear(
     """A cheap sufficient test that no row is violated at the proposal: each row's slack is
     at least its value at ``P`` minus ``||x - P||`` (rows are unit-normal half-planes whose
     normal points from the other party towards ``P``, so ``n^T (P - q) = ||P - q||``)."""
-    px, py = float(anchor_m[0]), float(anchor_m[1])
-    moved = math.hypot(float(proposed_m[0]) - px, float(proposed_m[1]) - py)
-    c = own_covariance_m2
-    i_xx, i_xy, i_yy = float(c[0, 0]), 0.5 * float(c[0, 1] + c[1, 0]), float(c[1, 1])
+    px, py = floats(anchor_m[:2])
+    qx, qy = floats(proposed_m[:2])
+    moved = math.hypot(qx - px, qy - py)
+    i_xx, c_xy, c_yx, i_yy = floats(own_covariance_m2.ravel())
+    i_xy = 0.5 * (c_xy + c_yx)
     k = int(nb.radius_m.shape[0])
     m = 0 if obstacles_m is None else int(obstacles_m.shape[0])
     eps, xi, v, dt = params.clearance_m, params.xi, params.v_max_m_s, params.dt_s
