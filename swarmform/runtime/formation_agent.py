@@ -109,6 +109,11 @@ SMALL_QUERIES = 16
 history's arrays are rebuilt after every appended tick: worth it only for many queries)."""
 
 
+MAX_ANSWERS = 256
+"""Bound on `CommandHistory`'s remembered answers between two ticks (arrival times differ
+per message in a process)."""
+
+
 class CommandHistory:
     """The operator rates this agent applied at its recent ticks, to correct the feed-forward
     extrapolation of a neighbour's copy for command changes since that copy was computed.
@@ -128,11 +133,15 @@ class CommandHistory:
         self._rates: list[list[float]] = []
         self._integrals: list[list[float]] = []  # ∫ cmd from the first entry to each entry
         self._arrays: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        # `_at_one` answers by time until the next append: the states of one tick's inbox
+        # share their arrival (and previous arrival) times
+        self._answers: dict[float, tuple[list[float], list[float]]] = {}
 
     def append(self, t_s: float, rate: FloatArray) -> None:
         if self._times_s and t_s <= self._times_s[-1]:
             return
         self._arrays = None
+        self._answers.clear()
         if self._times_s:
             step_s = t_s - self._times_s[-1]
             self._integrals.append(
@@ -162,11 +171,17 @@ class CommandHistory:
 
     def _at_one(self, t_s: float) -> tuple[list[float], list[float]]:
         """`_at` for one time."""
-        times = self._times_s
-        k = max(bisect.bisect_right(times, t_s) - 1, 0)
-        since_s = max(t_s - times[k], 0.0)
-        rates = self._rates[k]
-        return [i + since_s * r for i, r in zip(self._integrals[k], rates, strict=True)], rates
+        answer = self._answers.get(t_s)
+        if answer is None:
+            times = self._times_s
+            k = max(bisect.bisect_right(times, t_s) - 1, 0)
+            since_s = max(t_s - times[k], 0.0)
+            rates = self._rates[k]
+            integral = [i + since_s * r for i, r in zip(self._integrals[k], rates, strict=True)]
+            answer = self._answers[t_s] = (integral, rates)
+            if len(self._answers) > MAX_ANSWERS:
+                self._answers.clear()
+        return answer
 
     def change(self, from_s: FloatArray, to_s: float) -> FloatArray:
         """(M,5) `∫_{from}^{to} (cmd(t) − cmd(from)) dt` for each of the M start times."""
