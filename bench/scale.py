@@ -1,7 +1,9 @@
 """Scale benchmark: N agent processes through one router against raw zenoh-python, same run.
 
 For each rate (control `--rates`, default 20 and 10 Hz) and each N in `--sizes` (default
-8,16,32; 64 on request) it runs two cases back to back on the same machine:
+8,16,32; 64 on request) it runs two cases back to back on the same machine, through one
+router, and for each N in `--peer-sizes` (default 8,16) the same two cases as a peer mesh (every
+process listens on its own port and dials the others; no router):
 
 * **agents**: N `swarmform agent --autostart --insecure` processes on `sim://` vehicles, each
   a client of one `swarmform router` on a free 127.0.0.1 port, started with the launcher's own
@@ -41,7 +43,15 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import ROOT, LatestTelemetry, agent_argv, client_conf, free_port, swarm_toml
+from common import (
+    ROOT,
+    SCOUTING_OFF,
+    LatestTelemetry,
+    agent_argv,
+    client_conf,
+    free_port,
+    swarm_toml,
+)
 
 from swarmform.deploy.launch import (
     ROUTER_READY_LINE,
@@ -106,7 +116,7 @@ def start_router(group: ProcessGroup) -> tuple[str, int]:
 
 
 def agents_case(
-    n: int, rate_hz: float, state_rate_hz: float | None, duration_s: float
+    n: int, rate_hz: float, state_rate_hz: float | None, duration_s: float, peer: bool = False
 ) -> dict[str, Any]:
     from swarmform.config import load_config
     from swarmform.console.status import STATE_LATENCY_KEY
@@ -119,8 +129,14 @@ def agents_case(
     config = load_config(config_path)
     group = ProcessGroup(tmp / "logs")
     try:
-        endpoint, router_pid = start_router(group)
-        network = LaunchNetwork.via_router(config.network, config.swarm.agent_ids, endpoint, False)
+        ids = config.swarm.agent_ids
+        router_pids: list[int] = []
+        if peer:
+            network = LaunchNetwork.peer_mesh(config.network, ids)
+        else:
+            endpoint, router_pid = start_router(group)
+            router_pids = [router_pid]
+            network = LaunchNetwork.via_router(config.network, ids, endpoint, False)
         agents = [
             group.start(
                 agent_id,
@@ -137,7 +153,7 @@ def agents_case(
             latest.wait_for(n, REPORT_TIMEOUT_S, poll_s=0.2)
             time.sleep(3.0)  # let the last-started agents settle into their loops
             start = latest.counters()
-            usage = Usage([a.process.pid for a in agents] + [router_pid])
+            usage = Usage([a.process.pid for a in agents] + router_pids)
             time.sleep(duration_s)
             cpu, rss = usage.read()
             time.sleep(2.5)  # the telemetry covering the end of the window
@@ -149,6 +165,7 @@ def agents_case(
     lat = [t.links[STATE_LATENCY_KEY] for t in final.values() if STATE_LATENCY_KEY in t.links]
     return {
         "case": "agents",
+        "net": "peer" if peer else "router",
         "n": n,
         "rate_hz": rate_hz,
         "state_rate_hz": state_rate_hz or rate_hz,
@@ -156,9 +173,9 @@ def agents_case(
         "missed_pct": 100.0 * missed / max(1, ticks + missed),
         "latency_p50_ms": 1e3 * median(x["p50_s"] for x in lat) if lat else float("nan"),
         "latency_p99_ms": 1e3 * median(x["p99_s"] for x in lat) if lat else float("nan"),
-        "cpu_pct": median(cpu[:-1]),
-        "rss_mib": median(rss[:-1]),
-        "router_cpu_pct": cpu[-1],
+        "cpu_pct": median(cpu[:n]),
+        "rss_mib": median(rss[:n]),
+        "router_cpu_pct": cpu[n] if router_pids else float("nan"),
     }
 
 
@@ -201,14 +218,33 @@ print(json.dumps({"lat": lat, "ticks": ticks, "missed": missed}))
 """
 
 
-def raw_case(n: int, rate_hz: float, size: int, duration_s: float) -> dict[str, Any]:
-    """Plain zenoh-python through a router in the agents' pattern, N processes."""
+def raw_case(
+    n: int, rate_hz: float, size: int, duration_s: float, peer: bool = False
+) -> dict[str, Any]:
+    """Plain zenoh-python in the agents' pattern, N processes: through a router, or as a peer
+    mesh (each listens on its own port and dials the ones started before it)."""
     tmp = Path(tempfile.mkdtemp(prefix="swarmform-scale-raw-"))
     group = ProcessGroup(tmp / "logs")
     nodes: list[Any] = []
     try:
-        endpoint, router_pid = start_router(group)
-        conf = json.dumps(client_conf(endpoint))
+        router_pids: list[int] = []
+        if peer:
+            eps = [f"tcp/127.0.0.1:{free_port()}" for _ in range(n)]
+            confs = [
+                json.dumps(
+                    {
+                        "mode": "peer",
+                        "listen": {"endpoints": [eps[i]]},
+                        "connect": {"endpoints": eps[:i]},
+                        **SCOUTING_OFF,
+                    }
+                )
+                for i in range(n)
+            ]
+        else:
+            endpoint, router_pid = start_router(group)
+            router_pids = [router_pid]
+            confs = [json.dumps(client_conf(endpoint))] * n
 
         nodes = [
             subprocess.Popen(
@@ -216,7 +252,7 @@ def raw_case(n: int, rate_hz: float, size: int, duration_s: float) -> dict[str, 
                     sys.executable,
                     "-c",
                     RAW_NODE,
-                    conf,
+                    confs[i],
                     f"n{i}",
                     str(rate_hz),
                     str(size),
@@ -236,7 +272,7 @@ def raw_case(n: int, rate_hz: float, size: int, duration_s: float) -> dict[str, 
             node.stdin.write(b"go\n")
             node.stdin.flush()
         time.sleep(3.0)
-        usage = Usage([p.pid for p in nodes] + [router_pid])
+        usage = Usage([p.pid for p in nodes] + router_pids)
         time.sleep(duration_s)
         cpu, rss = usage.read()
         lat: list[float] = []
@@ -256,19 +292,20 @@ def raw_case(n: int, rate_hz: float, size: int, duration_s: float) -> dict[str, 
     lat.sort()
     return {
         "case": "raw",
+        "net": "peer" if peer else "router",
         "n": n,
         "rate_hz": rate_hz,
         "missed_pct": 100.0 * missed / max(1, ticks + missed),
         "latency_p50_ms": 1e3 * lat[len(lat) // 2] if lat else float("nan"),
         "latency_p99_ms": 1e3 * lat[int(0.99 * len(lat))] if lat else float("nan"),
-        "cpu_pct": median(cpu[:-1]),
-        "rss_mib": median(rss[:-1]),
-        "router_cpu_pct": cpu[-1],
+        "cpu_pct": median(cpu[:n]),
+        "rss_mib": median(rss[:n]),
+        "router_cpu_pct": cpu[n] if router_pids else float("nan"),
     }
 
 
 HEADER = (
-    f"{'case':<7}{'N':>4}{'Hz':>5}{'stHz':>5}{'rep':>5}{'missed%':>9}{'lat50 ms':>10}"
+    f"{'case':<7}{'net':>7}{'N':>4}{'Hz':>5}{'stHz':>5}{'rep':>5}{'missed%':>9}{'lat50 ms':>10}"
     f"{'lat99 ms':>10}{'CPU%/p':>8}{'RSS MiB':>9}{'rtrCPU%':>9}{'x raw50':>9}{'x rawCPU':>9}"
 )
 
@@ -281,7 +318,7 @@ def print_row(row: dict[str, Any], raw: dict[str, Any] | None) -> None:
             f"{row['cpu_pct'] / raw['cpu_pct']:>9.2f}"
         )
     print(
-        f"{row['case']:<7}{row['n']:>4}{row['rate_hz']:>5.0f}"
+        f"{row['case']:<7}{row['net']:>7}{row['n']:>4}{row['rate_hz']:>5.0f}"
         f"{row.get('state_rate_hz', row['rate_hz']):>5.0f}{row.get('reporting', row['n']):>5}"
         f"{row['missed_pct']:>9.2f}{row['latency_p50_ms']:>10.2f}{row['latency_p99_ms']:>10.2f}"
         f"{row['cpu_pct']:>8.1f}{row['rss_mib']:>9.0f}{row['router_cpu_pct']:>9.1f}{ratios}",
@@ -292,6 +329,7 @@ def print_row(row: dict[str, Any], raw: dict[str, Any] | None) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="8,16,32", help="agent counts, e.g. 8,16,32,64")
+    parser.add_argument("--peer-sizes", default="8,16", help="peer-mesh agent counts ('' for none)")
     parser.add_argument("--rates", default="20,10", help="control rates (Hz)")
     parser.add_argument("--state-rate", type=float, default=None, help="controller.state_rate_hz")
     parser.add_argument("--duration", type=float, default=12.0, help="measured seconds per case")
@@ -303,14 +341,16 @@ def main() -> int:
     print(f"AgentState payload: {size} bytes; load average {os.getloadavg()[0]:.1f}", flush=True)
     print(HEADER, flush=True)
     rows = []
+    cases = [(int(s), False) for s in args.sizes.split(",") if s]
+    cases += [(int(s), True) for s in args.peer_sizes.split(",") if s]
     for rate_hz in (float(r) for r in args.rates.split(",")):
-        for n in (int(s) for s in args.sizes.split(",")):
+        for n, peer in cases:
             state_hz = args.state_rate if args.state_rate is not None else rate_hz
-            raw = None if args.no_raw else raw_case(n, state_hz, size, args.duration)
+            raw = None if args.no_raw else raw_case(n, state_hz, size, args.duration, peer)
             if raw is not None:
                 rows.append(raw)
                 print_row(raw, None)
-            row = agents_case(n, rate_hz, args.state_rate, args.duration)
+            row = agents_case(n, rate_hz, args.state_rate, args.duration, peer)
             rows.append(row)
             print_row(row, raw)
     out = ROOT / args.out
