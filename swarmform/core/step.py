@@ -287,7 +287,7 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
 
     # --- 3. chance constraints, linearisation, projection (eqs. 12-38)
     excluded: frozenset[int] = frozenset()
-    if inp.constraint_mask is not None and not bool(np.all(inp.constraint_mask)):
+    if inp.constraint_mask is not None and not bool(inp.constraint_mask.all()):
         excluded = frozenset(int(j) for j in np.flatnonzero(~inp.constraint_mask) if j != i)
     pairs = (
         formation.pairs(i, params.constraint_set, excluded) if inp.pairs is None else inp.pairs
@@ -309,7 +309,7 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
     rate[2] = py - sy
 
     # --- 4. speed limit (eqs. 39-40) and the true displacement limit, 5. Euler (eq. 42)
-    if not all(math.isfinite(v) for v in rate):
+    if not all(map(math.isfinite, rate)):
         rate = [0.0] * 5
     b = speed_factor(jac, (rate[0], rate[1], rate[2], rate[3], rate[4]), params.v_max_m_s)
     dt = params.dt_s
@@ -331,7 +331,7 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
     if proj.acted:
         feedforward[1], feedforward[2] = px - sx, py - sy
     feedforward = [v * b if math.isfinite(v) else 0.0 for v in feedforward]
-    eta_new_l = [eta_k + dt * r_k for eta_k, r_k in zip(eta.tolist(), rate, strict=True)]
+    eta_new_l = [eta_k + dt * r_k for eta_k, r_k in zip((phi, sx, sy, tx, ty), rate, strict=True)]
     eta_new = np.array(eta_new_l)
     phi_n, sx_n, sy_n, tx_n, ty_n = eta_new_l
     cos_n, sin_n = math.cos(phi_n), math.sin(phi_n)
