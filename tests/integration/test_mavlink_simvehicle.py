@@ -130,7 +130,9 @@ def test_full_flight(autopilot: str) -> None:
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
-def test_hold_then_resume(autopilot: str) -> None:
+def test_hold_then_a_reference_resumes(autopilot: str) -> None:
+    """What the agent node does on `hold` and then `activate`: hold(), no references while
+    holding, then references again (no takeoff()): the airborne vehicle follows them."""
     port = free_port(socket.SOCK_DGRAM)
     with simvehicle(port, "--autopilot", autopilot, "--ready-after", "0.5"):
         v, clock = adapter(port)
@@ -140,16 +142,13 @@ def test_hold_then_resume(autopilot: str) -> None:
             held = est(v).position_m.copy()
             v.hold()
             assert v.phase == "holding"
-            far = held + np.array([5.0, 0.0])
-            deadline = clock.now_s() + 1.5  # references are dropped while holding
-            while clock.now_s() < deadline:
-                v.poll(clock.now_s())
-                v.send_reference(far, 3.0)
-                clock.sleep_until(clock.now_s() + 0.02)
+            run_for(v, clock, 1.5)  # the node sends nothing while it holds
             assert np.linalg.norm(est(v).position_m - held) < 0.3
             assert est(v).airborne and v.phase == "holding"
-            v.takeoff(3.0)  # resume: back to GUIDED/OFFBOARD without re-arming
-            spin(v, clock, lambda: v.phase == "airborne", 10.0)
+            if autopilot == "px4":
+                assert v.custom_mode == PX4_AUTO_LOITER
+            v.drain_events()
+            far = held + np.array([5.0, 0.0])
             spin(
                 v,
                 clock,
@@ -157,6 +156,12 @@ def test_hold_then_resume(autopilot: str) -> None:
                 10.0,
                 each=lambda: v.send_reference(far, 3.0),
             )
+            assert v.phase == "airborne" and est(v).armed
+            (resumed,) = [e for e in v.drain_events() if e.kind == "operator"]
+            assert "after a hold" in resumed.text
+            if autopilot == "px4":
+                assert v.custom_mode == PX4_OFFBOARD and "OFFBOARD" in resumed.text
+            assert v.takeover_state() is None and v.counters()["takeovers"] == 0
         finally:
             v.close()
 

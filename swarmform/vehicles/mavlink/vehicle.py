@@ -18,8 +18,10 @@ progress is visible as `phase`:
 * `airborne` means: mode is GUIDED/OFFBOARD, armed, and the altitude is within
   `airborne_tolerance_m` of the requested one. From then on `send_reference` is forwarded.
 * `hold()` freezes the vehicle where it is (ArduPilot: setpoint at the current position, or
-  DO_SET_MODE GUIDED while the take-off sequence has not reached it; PX4: AUTO_LOITER) and
-  drops `send_reference` calls until the next `takeoff()`; during a takeover it is ignored.
+  DO_SET_MODE GUIDED while the take-off sequence has not reached it; PX4: AUTO_LOITER) until
+  the next `takeoff()` or `send_reference()`: the agent node sends no reference while it
+  holds, so one arriving means `activate`/`resume`, and an airborne vehicle follows it again
+  (ArduPilot at once, PX4 after re-entering OFFBOARD); during a takeover it is ignored.
 
 Failsafes are seen, reported and never absorbed. Every HEARTBEAT is processed in arrival order
 and every change of its mode is an event (`drain_events()`). A change the adapter did not ask
@@ -305,10 +307,11 @@ class MavlinkVehicle:
         """Forward a swarm-frame reference (and its ENU velocity feed-forward, m/s).
 
         Forwarded at once and then streamed (extrapolated, `setpoints.py`) while airborne, and
-        during a takeover with the "reenter" policy. Dropped (counted `setpoints_dropped`)
+        during a takeover with the "reenter" policy. One while holding in the air resumes
+        formation flight (`_resume_after_hold`). Dropped (counted `setpoints_dropped`)
         before the origin is known, during the take-off sequence (the adapter streams its own
-        target then), while holding, landing, landed or during a "wait_for_operator"
-        takeover. Non-finite input is dropped and counted (`bad_references`).
+        target then), landing, landed or during a "wait_for_operator" takeover. Non-finite
+        input is dropped and counted (`bad_references`).
         """
         position = np.asarray(position_m, dtype=np.float64).reshape(-1)
         velocity = None if velocity_m_s is None else np.asarray(velocity_m_s, dtype=np.float64)
@@ -330,6 +333,8 @@ class MavlinkVehicle:
                 self._counters["bad_references"] += 1
                 return
             frames = self._ensure_frames()
+            if self.phase == "holding" and frames is not None and self._conn is not None:
+                self._resume_after_hold(now_s)
             forward = self.phase == "airborne" or (
                 self.phase == "failsafe"
                 and self._takeover is not None
@@ -351,6 +356,31 @@ class MavlinkVehicle:
             )
             self._reference = Reference(setpoint, now_s)
             self._send_setpoint(setpoint, now_s)
+
+    def _resume_after_hold(self, now_s: float) -> None:
+        """A formation reference after `hold()`: the caller flies formation again (the agent
+        node sends none while it holds, so one arriving means `activate`/`resume`). An
+        airborne vehicle follows at once if its autopilot still is in GUIDED/OFFBOARD
+        (ArduPilot holds by a setpoint there), else it re-enters it as `takeoff()` does
+        (PX4 holds in AUTO_LOITER: stream, OFFBOARD; the references are dropped for that
+        second). Not during a takeover, nor on the ground."""
+        flavour = self._flavour
+        if flavour is None or self._takeover is not None or not self._is_airborne(now_s):
+            return
+        guided = flavour.is_guided(self._tel.custom_mode) and self._tracker.pending_name is None
+        self._event(
+            "operator",
+            "formation reference after a hold: "
+            + ("following it" if guided else f"re-entering {self._mode_name(flavour.guided_mode)}"),
+            now_s,
+            self._mode_name(self._tel.custom_mode),
+        )
+        self._requested_mode = flavour.guided_mode
+        if guided:
+            self._set_phase("airborne", now_s)
+        else:
+            self._takeoff_requested = True
+            self._begin_sequence(now_s)
 
     def takeoff(self, altitude_m: float) -> None:
         """Request take-off to `altitude_m` above the EKF origin (or resume after hold/failsafe)."""
@@ -484,6 +514,7 @@ class MavlinkVehicle:
                 "link_alive": self._link_alive,
                 "not_ready_reason": self._not_ready_reason(),
                 "target_system": self._target_system,
+                "autopilot_time_s": self._autopilot_time_s,
                 "heartbeat_age_s": None
                 if self._last_heartbeat_rx_s is None
                 else now_s - self._last_heartbeat_rx_s,
