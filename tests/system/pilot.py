@@ -11,14 +11,15 @@ drained, `takeover` lines whenever `Vehicle.takeover()` (what an agent node reac
 `pause_me` markers, per-leg samples and a final summary.
 
 Steps: {"takeoff": alt}, {"leg": [ve, vn], "seconds": T, "feedforward": bool,
-"pause_at_s": s (optional), "name": str}, {"hover": seconds}, {"resume": timeout_s} (the
-operator's resume after a takeover: `takeoff()` again), {"reenter": bool} (the takeover
-policy from now on), {"land": timeout_s}.
+"pause_at_s": s (optional), "clock": "autopilot" (optional, `Pilot.leg`), "name": str},
+{"hover": seconds}, {"resume": timeout_s} (the operator's resume after a takeover:
+`takeoff()` again), {"reenter": bool} (the takeover policy from now on), {"land": timeout_s}.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from typing import Any
@@ -83,18 +84,32 @@ class Pilot:
         assert est is not None
         return est.position_m
 
+    def autopilot_time_s(self) -> float | None:
+        value = self.v.status().get("autopilot_time_s")
+        return float(value) if isinstance(value, float) else None
+
     def leg(self, step: dict[str, Any]) -> None:
+        """`"clock": "autopilot"`: the reference advances by v·Δt of the autopilot's own clock
+        (its LOCAL_POSITION_NED time_boot_ms), so it moves at v for the vehicle even when a
+        loaded machine slows a lockstep SITL below real time (PX4 SIH: down to ~0.8×)."""
         assert self.ref is not None
         velocity = np.asarray(step["leg"], dtype=np.float64)
         feedforward = bool(step.get("feedforward", False))
+        on_autopilot_clock = step.get("clock") == "autopilot"
         pause_at_s = step.get("pause_at_s")
         samples: list[list[float]] = []
         ticks = round(float(step["seconds"]) * RATE_HZ)
+        autopilot_s = self.autopilot_time_s()
         for k in range(ticks):
             if pause_at_s is not None and k == round(float(pause_at_s) * RATE_HZ):
                 emit("pause_me", name=step.get("name", "leg"))
                 time.sleep(0.3)  # the test stops us within this
-            self.ref = self.ref + velocity / RATE_HZ
+            dt_s = 1.0 / RATE_HZ
+            now_autopilot_s = self.autopilot_time_s()
+            if on_autopilot_clock and autopilot_s is not None and now_autopilot_s is not None:
+                dt_s = min(max(now_autopilot_s - autopilot_s, 0.0), 0.5)
+            autopilot_s = now_autopilot_s
+            self.ref = self.ref + velocity * dt_s
             self.v.send_reference(self.ref, self.alt_m, velocity if feedforward else None)
             est = self.v.estimate()
             if est is not None:
@@ -104,6 +119,9 @@ class Pilot:
                         *map(float, self.ref),
                         *map(float, est.position_m),
                         float(est.altitude_m),
+                        self.clock.now_s(),
+                        float(est.time_s),
+                        math.nan if now_autopilot_s is None else now_autopilot_s,
                     ]
                 )
             self.tick()

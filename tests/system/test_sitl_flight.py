@@ -69,17 +69,29 @@ def pause(proc: subprocess.Popen[str], record: dict[str, float]) -> None:
 
 def tracking_error_m(leg: dict[str, Any]) -> dict[str, float]:
     """Over the second half of a leg: the median lag along the motion (reference ahead of the
-    estimate), the median distance |reference − estimate| and its maximum."""
+    estimate) and the median and largest distance |reference − estimate|, the reference taken
+    at the estimate's own time (when its LOCAL_POSITION_NED arrived: up to one telemetry
+    period, 0.1 s, before the sample); `lag_at_sample_m`: against the reference of the
+    sample's tick instead (what this test measured before). `clock_rate`: the autopilot's
+    clock (time_boot_ms) against the host's over that half: a lockstep SITL on a loaded
+    machine runs below 1."""
     samples = np.asarray(leg["samples"], dtype=np.float64)
     steady = samples[len(samples) // 2 :]
-    error = steady[:, 1:3] - steady[:, 3:5]
+    tick_s, estimate_s = samples[:, 6], steady[:, 7]
+    reference = np.column_stack(
+        [np.interp(estimate_s, tick_s, samples[:, 1]), np.interp(estimate_s, tick_s, samples[:, 2])]
+    )
+    error = reference - steady[:, 3:5]
     direction = np.asarray(leg["velocity"], dtype=np.float64)
     direction /= np.linalg.norm(direction)
     distance = np.hypot(error[:, 0], error[:, 1])
+    autopilot_s, half_s = steady[:, 8], tick_s[len(samples) // 2 :]
     return {
         "lag_m": float(np.median(error @ direction)),
         "distance_m": float(np.median(distance)),
         "max_distance_m": float(distance.max()),
+        "lag_at_sample_m": float(np.median((steady[:, 1:3] - steady[:, 3:5]) @ direction)),
+        "clock_rate": float((autopilot_s[-1] - autopilot_s[0]) / (half_s[-1] - half_s[0])),
     }
 
 
@@ -92,13 +104,15 @@ def events(lines: list[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
 
 
 def tracking_steps() -> list[dict[str, Any]]:
-    """Take off; two 8 s legs at 1 m/s, position only and then with feed-forward."""
+    """Take off; two 8 s legs at 1 m/s on the autopilot's clock (`pilot.Pilot.leg`), position
+    only and then with feed-forward."""
+    leg = {"seconds": 8.0, "clock": "autopilot"}
     return [
         {"takeoff": 5.0},
         {"hover": 1.0},
-        {"leg": [0.0, 1.0], "seconds": 8.0, "feedforward": False, "name": "position_only"},
+        {"leg": [0.0, 1.0], **leg, "feedforward": False, "name": "position_only"},
         {"hover": 1.5},
-        {"leg": [0.0, -1.0], "seconds": 8.0, "feedforward": True, "name": "feedforward"},
+        {"leg": [0.0, -1.0], **leg, "feedforward": True, "name": "feedforward"},
         {"hover": 1.0},
     ]
 
@@ -266,7 +280,13 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
 
         plan = {
             "url": inst.agent_url,
-            "options": {"target_system": inst.sysid, "origin_offset_m": [0.0, 0.0]},
+            # PX4 holds a setpoint until the next one: 20 Hz (configs/swarm4-px4-sitl.toml)
+            "options": {
+                "target_system": inst.sysid,
+                "origin_offset_m": [0.0, 0.0],
+                "setpoint_stream_rate_hz": 20.0,
+                "io_rate_hz": 50.0,
+            },
             "steps": [
                 *tracking_steps(),
                 *stopped_leg("pause_offboard_loss", 1.0),
