@@ -360,3 +360,44 @@ def test_px4_reenter_policy_resumes_by_streaming() -> None:
     ap.run(3.0, until=lambda: ap.vehicle.phase == "airborne")
     assert ap.model.s.custom_mode == PX4_OFFBOARD
     assert [e.kind for e in ap.vehicle.events()].count("reentered") == 1
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_airborne_means_following_and_a_reference_after_hold_resumes(autopilot: str) -> None:
+    """`estimate().airborne` (what the node starts formation flight and its planned join on) is
+    False during the take-off climb, when the adapter drops references; after `hold()` the
+    next reference (the node's `activate`) flies the drone again, without a takeoff()."""
+    ap = InProcessAutopilot(autopilot)
+    v = ap.vehicle
+    ap.run(5.0, until=lambda: v.phase == "ready")
+    v.takeoff(5.0)
+
+    def climbing_high() -> bool:
+        e = v.estimate()
+        return v.phase == "taking_off" and e is not None and e.altitude_m > 3.0
+
+    ap.run(20.0, until=climbing_high)  # in the air for seconds: its landed state says so
+    climbing = v.estimate()
+    assert climbing is not None and climbing.armed and not climbing.airborne
+    ap.run(30.0, until=lambda: v.phase == "airborne")
+    est = v.estimate()
+    assert est is not None and est.airborne
+    here = est.position_m.copy()
+    v.hold()
+    ap.run(1.0)
+    assert v.phase == "holding"
+    if autopilot == "px4":
+        assert ap.model.s.custom_mode == PX4_AUTO_LOITER
+    goal = here + np.array([4.0, 0.0])
+
+    def there() -> bool:
+        e = v.estimate()
+        return e is not None and float(np.hypot(*(e.position_m - goal))) < 0.3
+
+    ap.run(30.0, until=there, each=lambda: v.send_reference(goal, 5.0))
+    assert v.phase == "airborne" and v.takeover_state() is None
+    assert [e.text for e in v.events() if e.kind == "operator"][-1].startswith(
+        "formation reference after a hold"
+    )
+    if autopilot == "px4":
+        assert ap.model.s.custom_mode == PX4_OFFBOARD

@@ -47,7 +47,9 @@ process was stopped, before its 1 Hz HEARTBEAT says so. The policy then:
   interval, it usually re-enters by itself), at most `reenter_attempts` times, never out of a
   landing mode; the HEARTBEAT back in GUIDED/OFFBOARD ends the takeover.
 
-Estimate: position from LOCAL_POSITION_NED (or ODOMETRY), mapped to the swarm ENU frame by
+Estimate: `airborne` = in the air (EXTENDED_SYS_STATE, else the altitude) and out of the take-off
+sequence, i.e. following `send_reference` (a climb, also a resume's, reports False, as the sim
+vehicle does). Position from LOCAL_POSITION_NED (or ODOMETRY), mapped to the swarm ENU frame by
 `frames.py`; covariance by the rule in `covariance.py` (ODOMETRY → GPS_RAW_INT.h_acc → eph →
 floor); with `require_gps` there is no estimate before the first GPS_RAW_INT or ODOMETRY (how
 good the position is is not known yet). `healthy` = autopilot HEARTBEAT newer than
@@ -616,7 +618,11 @@ class MavlinkVehicle:
             altitude_m=FrameTransform.down_to_altitude(down),
             covariance_m2=cov,
             armed=self._tel.armed,
-            airborne=self._is_airborne(now_s),
+            # the `Vehicle` contract (`requires_takeoff`): airborne = in the air *and* following
+            # formation setpoints, so not during the take-off sequence, whose climb streams the
+            # adapter's own target and drops the node's references (the node's planned join
+            # would otherwise run on paper while the drone still climbs, issue 13)
+            airborne=self._is_airborne(now_s) and self.phase not in SEQUENCE_PHASES,
             healthy=self._link_alive and fresh and self._takeover is None,
             time_s=self._local_rx_s,
         )
