@@ -243,10 +243,17 @@ class SitlProcess:
             return ""
 
 
-def east_of(home: tuple[float, float, float], east_m: float) -> tuple[float, float, float]:
-    """The point `east_m` east of `home` (equirectangular, ArduPilot's Earth radius)."""
+def offset_of(
+    home: tuple[float, float, float], east_m: float, north_m: float = 0.0
+) -> tuple[float, float, float]:
+    """The point `east_m` east and `north_m` north of `home` (equirectangular, ArduPilot's
+    Earth radius, the inverse of the adapter's `frames.origin_offset_from_fix`)."""
     lat, lon, alt = home
-    return lat, lon + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat)))), alt
+    return (
+        lat + math.degrees(north_m / EARTH_RADIUS_M),
+        lon + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat)))),
+        alt,
+    )
 
 
 @dataclass
@@ -547,7 +554,8 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, period_s: float 
 # ----------------------------------------------------------------------------- fleets
 @dataclass
 class Fleet:
-    """N instances of one autopilot, each watched; homes `spacing_m` apart along east."""
+    """N instances of one autopilot, each watched; homes `spacing_m` apart along east, or
+    where `homes_m` (east, north of the first's default home) says."""
 
     instances: list[Instance]
     watches: list[Watch]
@@ -565,10 +573,14 @@ def fleet(
     boot_speedup: float = 5.0,
     ready_timeout_s: float = 90.0,
     extra_params: dict[str, float] | None = None,
+    homes_m: list[tuple[float, float]] | None = None,
 ) -> Iterator[Fleet]:
     """Start `count` instances, wait until each is ready (per the adapter's own readiness
     rule), ArduPilot booted at `boot_speedup` and then switched to real time (SIM_SPEEDUP 1,
     since agents run on the wall clock); stop everything on exit."""
+    if homes_m is None:
+        homes_m = [(k * spacing_m, 0.0) for k in range(count)]
+    assert len(homes_m) == count, (homes_m, count)
     workdir = Path(tempfile.mkdtemp(prefix=f"sf-sitl-{autopilot}-"))
     found_ap, found_px4 = find_ardupilot(), find_px4()
     if autopilot == "ardupilot":
@@ -583,13 +595,13 @@ def fleet(
             where = workdir / f"{autopilot}{number}"
             if autopilot == "ardupilot":
                 assert found_ap is not None, "no ArduPilot SITL (the fixture skips first)"
-                home = east_of(HOME, k * spacing_m)
+                home = offset_of(HOME, *homes_m[k])
                 instances.append(
                     start_ardupilot(found_ap, number, where, home, boot_speedup, extra_params)
                 )
             else:
                 assert found_px4 is not None, "no PX4 SITL (the fixture skips first)"
-                home = east_of(PX4_HOME, k * spacing_m)
+                home = offset_of(PX4_HOME, *homes_m[k])
                 bin_dir = px4_bin_dir(found_px4, workdir)
                 instances.append(start_px4(found_px4, number, where, home, bin_dir))
         for inst in instances:

@@ -5,9 +5,12 @@ them), a Zenoh router on 127.0.0.1, a monitor, four agents and the headless oper
 config's script: take off, translate, rotate, shrink, land. Only the vehicle URLs and system ids
 of the shipped config are replaced (the instances are picked free). Asserted: the launch passes,
 no collision, no entry into ε, every reference slower than v_max, the manoeuvre happened, and
-every vehicle ends disarmed on the ground. ArduPilot boots at `--speedup 5` and flies at
-SIM_SPEEDUP 1 (agents run on the wall clock); once the scripted landing has begun and the run
-is recorded, the rest of the descent is sped up (nothing is measured any more).
+every vehicle ends disarmed on the ground. The ArduPilot drones start away from their slots
+(`JOIN_HOMES_M`): formation flight begins with a planned join, asserted on top (every agent
+planned one, the speed, ε and collision checks cover it, every drone is in its slot when the
+manoeuvre starts); the PX4 drones start in their slots. ArduPilot boots at `--speedup 5` and
+flies at SIM_SPEEDUP 1 (agents run on the wall clock); once the scripted landing has begun and
+the run is recorded, the rest of the descent is sped up (nothing is measured any more).
 """
 
 from __future__ import annotations
@@ -20,11 +23,13 @@ import threading
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from swarmform.config import load_config
+from swarmform.core import vrb_position
 from tests.conftest import free_port
 from tests.integration.swarm_helpers import launch, metrics, processes_mentioning
 from tests.system.sitl import ROOT, Fleet, fleet, processes_in, wait_until
@@ -33,10 +38,23 @@ pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 RUN_S = 31.0
 """Seconds of the shipped 42 s script played here: 4 s past the land command at 27 s (the
 autopilots finish the landing on their own)."""
+MANOEUVRE_AT_S = 10.0
+"""When the shipped script's first rate command starts the manoeuvre."""
+JOIN_HOMES_M = [(2.0, -3.0), (8.0, -3.0), (22.0, -3.0), (28.0, -3.0)]
+"""ArduPilot's homes (east, north): 3.6 m from the slots (0, 10, 20, 30 m east), each off in its
+own direction, so the join is not a translation of η: after take-off every drone flies into
+its slot through the planner (`runtime.node`'s planned join)."""
+JOIN_DELAY_S = 6.0
+"""The join starts when the take-off climb ends (~10 s after launch) and takes ~4 s: with homes
+away from the slots the script's manoeuvre and landing start this much later."""
 
 
-def sitl_config(tmp_path: Path, shipped: str, flying: Fleet) -> Path:
-    """The shipped config with this fleet's vehicle URLs and system ids, and its own name."""
+def sitl_config(
+    tmp_path: Path, shipped: str, flying: Fleet, homes_m: list[tuple[float, float]] | None
+) -> Path:
+    """The shipped config with this fleet's vehicle URLs and system ids, its own name and, when
+    the homes are not the shipped ones, each vehicle's origin_offset_m = its home and the
+    manoeuvre `JOIN_DELAY_S` later (the join happens after the take-off climb)."""
     text = (ROOT / "configs" / shipped).read_text(encoding="utf-8")
     urls = iter(inst.agent_url for inst in flying.instances)
     sysids = iter(inst.sysid for inst in flying.instances)
@@ -44,6 +62,21 @@ def sitl_config(tmp_path: Path, shipped: str, flying: Fleet) -> Path:
     text = re.sub(
         r"^target_system = \d+", lambda _m: f"target_system = {next(sysids)}", text, flags=re.M
     )
+    if homes_m is not None:
+        homes = iter(homes_m)
+        text = re.sub(
+            r"^origin_offset_m = \[[^]]*\]",
+            lambda _m: "origin_offset_m = [{:g}, {:g}]".format(*next(homes)),
+            text,
+            flags=re.M,
+        )
+        assert next(homes, None) is None, "one origin_offset_m per agent"
+        text = re.sub(
+            r"^at_s = ([0-9.]+)",
+            lambda m: f"at_s = {float(m[1]) + JOIN_DELAY_S * (float(m[1]) >= MANOEUVRE_AT_S):g}",
+            text,
+            flags=re.M,
+        )
     text = re.sub(r'^name = "[^"]*"', f'name = "sitl{free_port()}"', text, count=1, flags=re.M)
     path = tmp_path / shipped
     path.write_text(text, encoding="utf-8")
@@ -142,15 +175,52 @@ def moving_tracking_m(trace_csv: Path, min_speed_m_s: float = 0.3) -> dict[str, 
     return {"median": float(np.median(errors)), "p95": float(np.percentile(errors, 95))}
 
 
-def fly_swarm(tmp_path: Path, autopilot: str, shipped: str) -> None:
+def join_check(out: Path, config_path: Path, before_s: float) -> dict[str, Any]:
+    """The planned join, from the agents' logs and the monitor's trace: each agent planned one;
+    how far each drone was from its slot once airborne (the slot under the η it shared then)
+    and at `before_s` (the manoeuvre's start)."""
+    config = load_config(config_path)
+    base_m = config.base_configuration()
+    ids = [a.id for a in config.swarm.agents]
+    rows: dict[str, list[tuple[float, ...]]] = defaultdict(list)
+    with (out / "trace.csv").open() as handle:
+        for row in csv.DictReader(handle):
+            if row["est_x_m"] and row["est_x_m"] != "nan":
+                eta = [float(row[k]) for k in ("phi", "s_x", "s_y", "t_x", "t_y")]
+                rows[row["id"]].append(
+                    (float(row["t_s"]), *eta, float(row["est_x_m"]), float(row["est_y_m"]))
+                )
+    start_m, end_m = [], []
+    for k, agent_id in enumerate(ids):
+        data = np.asarray(sorted(rows[agent_id]))
+        slots = np.array([vrb_position(r[1:6], base_m[k]) for r in data])
+        away = np.hypot(*(data[:, 6:8] - slots).T)
+        start_m.append(float(away[np.searchsorted(data[:, 0], 2.0)]))
+        end_m.append(float(away[np.searchsorted(data[:, 0], before_s)]))
+    logs = [(out / "logs" / f"{i}.log").read_text(errors="replace") for i in ids]
+    return {
+        "planned_joins": [log.count("planned join") for log in logs],
+        "refused": [log.count("join refused") for log in logs],
+        "from_slot_at_start_m": start_m,
+        "from_slot_before_manoeuvre_m": end_m,
+    }
+
+
+def fly_swarm(
+    tmp_path: Path, autopilot: str, shipped: str, homes_m: list[tuple[float, float]] | None = None
+) -> None:
+    """`homes_m`: the vehicles' homes (east, north) when they are not the shipped config's slots,
+    so formation flight starts with a planned join (asserted by `join_check`)."""
     boot_speedup = 5.0 if autopilot == "ardupilot" else 1.0
-    with fleet(autopilot, 4, boot_speedup=boot_speedup) as flying:
-        config_path = sitl_config(tmp_path, shipped, flying)
+    delay_s = 0.0 if homes_m is None else JOIN_DELAY_S
+    with fleet(autopilot, 4, boot_speedup=boot_speedup, homes_m=homes_m) as flying:
+        config_path = sitl_config(tmp_path, shipped, flying, homes_m)
         out = tmp_path / "run"
         cpu0 = [inst.process.cpu_s() for inst in flying.instances]
         t0_s = time.monotonic()
         with AgentCpu(str(config_path)) as agents:
-            result = launch(config_path, out, "--duration", str(RUN_S), timeout_s=RUN_S + 90.0)
+            run_s = RUN_S + delay_s
+            result = launch(config_path, out, "--duration", str(run_s), timeout_s=run_s + 90.0)
         wall_s = time.monotonic() - t0_s
         sitl_cpu = [
             100.0 * (inst.process.cpu_s() - c0) / wall_s
@@ -192,6 +262,8 @@ def fly_swarm(tmp_path: Path, autopilot: str, shipped: str) -> None:
             )
         },
     }
+    if homes_m is not None:
+        report["join"] = join_check(out, config_path, MANOEUVRE_AT_S + delay_s - 0.3)
     print(f"\n== {autopilot} 4-drone SITL flight: {json.dumps(report)}")
     assert all(landed), modes
     assert m["truth_source"] == "estimate"  # positions came back from the autopilots
@@ -205,13 +277,18 @@ def fly_swarm(tmp_path: Path, autopilot: str, shipped: str) -> None:
     assert t_x == pytest.approx(15.0, abs=0.1)
     assert m["final_consensus_error"] < 0.05
     assert processes_mentioning(str(out)) == []
+    if homes_m is not None:  # the join: planned by every agent, from away, into the slots
+        join = report["join"]
+        assert join["planned_joins"] == [1, 1, 1, 1] and join["refused"] == [0] * 4, join
+        assert min(join["from_slot_at_start_m"]) > 2.5, join
+        assert max(join["from_slot_before_manoeuvre_m"]) < 0.5, join
 
 
 @pytest.mark.xdist_group("sitl")
 def test_four_ardupilot_drones_fly_the_shipped_scenario(
     tmp_path: Path, ardupilot_sitl: object
 ) -> None:
-    fly_swarm(tmp_path, "ardupilot", "swarm4-ardupilot-sitl.toml")
+    fly_swarm(tmp_path, "ardupilot", "swarm4-ardupilot-sitl.toml", JOIN_HOMES_M)
 
 
 @pytest.mark.xdist_group("sitl")
