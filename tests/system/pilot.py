@@ -13,7 +13,9 @@ drained, `takeover` lines whenever `Vehicle.takeover()` (what an agent node reac
 Steps: {"takeoff": alt}, {"leg": [ve, vn], "seconds": T, "feedforward": bool,
 "pause_at_s": s (optional), "clock": "autopilot" (optional, `Pilot.leg`), "name": str},
 {"hover": seconds}, {"resume": timeout_s} (the operator's resume after a takeover:
-`takeoff()` again), {"reenter": bool} (the takeover policy from now on), {"land": timeout_s}.
+`takeoff()` again), {"hold": seconds} (`hold()`, no references; the next leg's resume
+formation flight, as the agent node's `activate` does), {"reenter": bool} (the takeover policy
+from now on), {"land": timeout_s}.
 """
 
 from __future__ import annotations
@@ -180,6 +182,12 @@ def main() -> int:
                 vehicle.takeoff(pilot.alt_m)
                 pilot.ref = None
                 pilot.wait("resumed", lambda: vehicle.phase == "airborne", float(step["resume"]))
+                pilot.ref = pilot.position().copy()
+            elif "hold" in step:  # the operator's hold: no references until the next leg,
+                vehicle.hold()  # whose first one resumes formation flight (the node's activate)
+                pilot.ref = None
+                pilot.hover(float(step["hold"]))
+                emit("held", status=vehicle.status())
                 pilot.ref = pilot.position().copy()
             elif "reenter" in step:
                 vehicle.set_reenter_on_failsafe(bool(step["reenter"]))

@@ -1,6 +1,7 @@
 """One real SITL vehicle per autopilot, flown by a pilot process (`pilot.py`) through the adapter:
 take off, 1 m/s legs without and with velocity feed-forward, a 2 s SIGSTOP of the pilot in
-mid-flight (what is reported, where the drone goes), land.
+mid-flight (what is reported, where the drone goes), the operator's hold and then references
+again (the agent node's `activate`: formation flight resumes without a takeoff), land.
 
 Tracking: over the second half of each 8 s leg (the first half includes the acceleration), the
 median lag of the estimate behind the reference along the motion, and |reference − estimate|.
@@ -131,6 +132,34 @@ def stopped_leg(name: str, east_m_s: float) -> list[dict[str, Any]]:
     ]
 
 
+def hold_then_leg(east_m_s: float) -> list[dict[str, Any]]:
+    """The operator's hold for 2 s, then a 3 s leg: its references resume formation flight."""
+    return [
+        {"hold": 2.0},
+        {"leg": [east_m_s, 0.0], "seconds": 3.0, "feedforward": True, "name": "after_hold"},
+    ]
+
+
+def check_hold_then_leg(lines: list[dict[str, Any]], watch: Watch) -> dict[str, Any]:
+    """The hold and what followed: the mode it held in, the autopilot's modes from the hold to
+    the end of the leg, how far the drone moved in the leg and when the resume came."""
+    (held,) = [line for line in lines if line["kind"] == "held"]
+    (resumed,) = [
+        e for e in events(lines, "operator") if e["text"].startswith("formation reference after")
+    ]
+    leg = legs(lines)["after_hold"]
+    samples = np.asarray(leg["samples"], dtype=np.float64)
+    hold_s = held["t"] - 2.0
+    return {
+        "phase": held["status"]["phase"],
+        "held_mode": held["status"]["mode"],
+        "modes": [m for t, m, _ in watch.modes if hold_s - 0.2 < t <= samples[-1, 0]],
+        "resumed_after_s": resumed["event_t"] - held["t"],
+        "resume_text": resumed["text"],
+        "moved_m": float(np.hypot(*(samples[-1, 3:5] - samples[0, 3:5]))),
+    }
+
+
 def window(watch: Watch, start_s: float, end_s: float) -> dict[str, Any]:
     """Where the drone went between two wall times, from the second link (local NED, home 0)."""
     track = [s for s in watch.track if start_s <= s.t_s <= end_s]
@@ -209,6 +238,7 @@ def test_ardupilot_feedforward_and_failsafe(ardupilot_sitl: object) -> None:
                 *stopped_leg("pause_gcs_failsafe", -1.0),
                 {"resume": 30.0},  # the operator resumes formation flight
                 {"hover": 1.0},
+                *hold_then_leg(1.0),
                 {"land": 60.0},
             ],
         }
@@ -220,6 +250,7 @@ def test_ardupilot_feedforward_and_failsafe(ardupilot_sitl: object) -> None:
         default, gcs = records["pause_default"], records["pause_gcs_failsafe"]
         out["pause_default"] = window(watch, default["stop"], default["cont"] + 2.0)
         out["pause_gcs_failsafe"] = window(watch, gcs["stop"], gcs["cont"] + 3.0)
+        out["hold_then_leg"] = check_hold_then_leg(lines, watch)
         print(json.dumps(out))
         print(
             "\n".join(
@@ -259,6 +290,11 @@ def test_ardupilot_feedforward_and_failsafe(ardupilot_sitl: object) -> None:
     altitude = out["pause_gcs_failsafe"]["altitude_m"]
     home = out["pause_gcs_failsafe"]["home_distance_m"]
     assert altitude[1] >= altitude[0] - 0.3 and home[1] <= home[0] + 0.5  # RTL: up, then home
+    # hold, then references again (the node's activate): ArduPilot follows at once in GUIDED
+    hold = out["hold_then_leg"]
+    assert hold["phase"] == "holding" and hold["held_mode"] == "GUIDED", hold
+    assert set(hold["modes"]) <= {"GUIDED"} and hold["resumed_after_s"] < 0.5, hold
+    assert hold["moved_m"] > 2.0, hold
     summary = lines[-1]
     assert summary["kind"] == "summary" and summary["status"]["phase"] == "landed"
     assert summary["counters"]["takeovers"] == 1 and summary["counters"]["setpoints_dropped"] > 0
@@ -293,6 +329,7 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
                 {"resume": 30.0},  # the operator resumes formation flight
                 {"reenter": True},  # and switches to the optional policy
                 *stopped_leg("pause_reenter", -1.0),
+                *hold_then_leg(1.0),
                 {"land": 60.0},
             ],
         }
@@ -303,6 +340,7 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
         out["cpu_percent_sitl"] = cpu_percent
         out["pause_offboard_loss"] = window(watch, record["stop"], record["cont"] + 3.0)
         out["pause_reenter"] = window(watch, again["stop"], again["cont"] + 3.0)
+        out["hold_then_leg"] = check_hold_then_leg(lines, watch)
         print(json.dumps(out))
         print(
             "\n".join(
@@ -346,6 +384,12 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
     assert back["event_t"] - again["cont"] < 3.0, back
     after = [m for t, m, _ in watch.modes if t > again["stop"]]
     assert after[0] != "OFFBOARD" and "OFFBOARD" in after  # left, then came back
+    # hold (AUTO_LOITER), then references again (the node's activate): back to OFFBOARD
+    hold = out["hold_then_leg"]
+    assert hold["phase"] == "holding" and hold["held_mode"] == "AUTO_LOITER", hold
+    assert hold["modes"][-1] == "OFFBOARD" and "OFFBOARD" in hold["resume_text"], hold
+    # (its OFFBOARD re-entry streams 1.2 s first: the leg is half over when it follows)
+    assert hold["resumed_after_s"] < 0.5 and hold["moved_m"] > 0.5, hold
     summary = lines[-1]
     assert summary["kind"] == "summary" and summary["status"]["phase"] == "landed"
     assert summary["counters"]["reentries"] == 1 and summary["counters"]["takeovers"] == 2
