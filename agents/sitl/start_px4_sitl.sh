@@ -21,6 +21,11 @@ LAT0="${HOME_LAT:-47.397742}"; LON0="${HOME_LON:-8.545594}"; ALT0="${HOME_ALT:-4
 SPACING_M="${SPACING_M:-10}"
 (( N >= 1 && N <= 10 )) || { echo "N must be 1..10" >&2; exit 2; }
 export PX4_SIM_MODEL="${PX4_SIM_MODEL:-sihsim_quadx}"
+# PX4's own SITL parameter override (rcS applies PX4_PARAM_<name>): the SIH quadrotor's linear
+# drag (SIH_KDV 1 N/(m/s) on 1 kg) is cancelled only by the velocity integrator, which the stock
+# MPC_XY_VEL_I_ACC 0.4 builds over many seconds; 1.0 halves the tracking lag at 1 m/s
+# (agents/sitl/README.md). Export another value to override it.
+export PX4_PARAM_MPC_XY_VEL_I_ACC="${PX4_PARAM_MPC_XY_VEL_I_ACC:-1.0}"
 mkdir -p "$WORK"
 # rcS calls the px4-<module> entries of bin/, which must be links to px4. If a copy turned them
 # into plain files, use a private directory of links to the same binary.

@@ -57,6 +57,12 @@ PX4_MAX_INSTANCE = 200
 HOME = (-35.363261, 149.165230, 584.0)
 """ArduPilot's CMAC field; the start scripts use it too."""
 PX4_HOME = (47.397742, 8.545594, 488.0)
+PX4_SITL_PARAMS: dict[str, str] = {"MPC_XY_VEL_I_ACC": "1.0"}
+"""Set on every PX4 instance through PX4's own SITL override (rcS: `PX4_PARAM_<name>`), unless
+the environment sets it. The SIH quadrotor's linear drag (SIH_KDV 1 N/(m/s) on SIH_MASS 1 kg:
+1 m/s² at 1 m/s) is cancelled only by the velocity loop's integrator, which PX4's stock 0.4
+builds over many seconds; 1.0 (PX4's range 0–60, the gain meant for steady disturbances) does it
+in a few. Same value in `agents/sitl/start_px4_sitl.sh`; numbers in `agents/sitl/README.md`."""
 WATCH_SYSID = 254
 
 
@@ -353,6 +359,10 @@ def start_px4(
         "PX4_HOME_LAT": f"{home[0]:.7f}",
         "PX4_HOME_LON": f"{home[1]:.7f}",
         "PX4_HOME_ALT": f"{home[2]:g}",
+        **{
+            f"PX4_PARAM_{name}": os.environ.get(f"PX4_PARAM_{name}", value)
+            for name, value in PX4_SITL_PARAMS.items()
+        },
     }
     argv = [
         str(bin_dir / "px4"),
@@ -504,6 +514,18 @@ class Watch:
             if wait_until(lambda: abs(self.params.get(name, math.nan) - value) < 1e-6, 1.0):
                 return
         raise AssertionError(f"{self.instance.autopilot}{self.instance.number}: {name} not set")
+
+    def get_param(self, name: str, timeout_s: float = 5.0) -> float:
+        """PARAM_REQUEST_READ, repeated until the autopilot answers."""
+        self.params.pop(name, None)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._send(
+                lambda mav: mav.param_request_read_send(self.instance.sysid, 1, name.encode(), -1)
+            )
+            if wait_until(lambda: name in self.params, 1.0):
+                return self.params[name]
+        raise AssertionError(f"{self.instance.autopilot}{self.instance.number}: no {name}")
 
     def set_mode(self, custom_mode: int) -> None:
         """DO_SET_MODE as another ground station would (ArduPilot: custom mode number)."""

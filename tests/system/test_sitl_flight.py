@@ -306,6 +306,7 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
     again: dict[str, float] = {}
     with fleet("px4", 1) as f:
         inst, watch = f.instances[0], f.watches[0]
+        gains = {name: watch.get_param(name) for name in ("MPC_XY_P", "MPC_XY_VEL_I_ACC")}
         cpu0_s, wall0_s = inst.process.cpu_s(), time.monotonic()
 
         def on_line(line: dict[str, Any], proc: subprocess.Popen[str]) -> None:
@@ -338,6 +339,7 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
         assert wait_until(watch.disarmed_on_ground, 30.0), watch.modes[-3:]
         out = report("PX4", f, lines)
         out["cpu_percent_sitl"] = cpu_percent
+        out["gains"] = gains
         out["pause_offboard_loss"] = window(watch, record["stop"], record["cont"] + 3.0)
         out["pause_reenter"] = window(watch, again["stop"], again["cont"] + 3.0)
         out["hold_then_leg"] = check_hold_then_leg(lines, watch)
@@ -354,13 +356,14 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
         )
 
     assert processes_in(f.workdir) == []  # every SITL process is gone
+    assert gains["MPC_XY_VEL_I_ACC"] == pytest.approx(1.0)  # sitl.PX4_SITL_PARAMS in force
     position_only, feedforward = out["tracking_position_only_m"], out["tracking_feedforward_m"]
-    # PX4's SIH holds position only to a few decimetres on a loaded machine (its controllers
-    # are threads that lag under load; ArduPilot's SITL runs physics and control in one loop),
-    # so its lag wanders by ±0.3 m from run to run: the feed-forward must still remove a good
-    # part of it (measured: 0.5–1.1 m less over eight runs)
+    # PX4's SIH estimate wanders by a few decimetres (its velocity and the derivative of its
+    # position differ by up to 0.3 m/s over a second), so its lag varies by ±0.2 m from run to
+    # run: measured with MPC_XY_VEL_I_ACC 1.0 over eight runs, position only 0.86–1.39 m, with
+    # feed-forward −0.19–0.34 m (median 0.15; agents/sitl/README.md)
+    assert abs(feedforward["lag_m"]) <= 0.5 and position_only["lag_m"] > 0.6, out
     assert feedforward["lag_m"] < position_only["lag_m"] - 0.3, out
-    assert position_only["lag_m"] > 0.8, out
     # stop 1 (default policy): reported at once, whatever the 1 Hz HEARTBEAT says yet; nothing
     # streamed, so PX4's failsafe stays in charge until the operator resumes
     takeover, retaken = events(lines, "takeover")
