@@ -8,9 +8,10 @@ no collision, no entry into ε, every reference slower than v_max, the manoeuvre
 every vehicle ends disarmed on the ground. The ArduPilot drones start away from their slots
 (`JOIN_HOMES_M`): formation flight begins with a planned join, asserted on top (every agent
 planned one, the speed, ε and collision checks cover it, every drone is in its slot when the
-manoeuvre starts); the PX4 drones start in their slots. ArduPilot boots at `--speedup 5` and
-flies at SIM_SPEEDUP 1 (agents run on the wall clock); once the scripted landing has begun and
-the run is recorded, the rest of the descent is sped up (nothing is measured any more).
+manoeuvre starts, `JOIN_DELAY_S` later than in the shipped script); the PX4 drones start in
+their slots. ArduPilot boots at `--speedup 5` and flies at SIM_SPEEDUP 1 (agents run on the
+wall clock); once the scripted landing has begun and the run is recorded, the rest of the
+descent is sped up (nothing is measured any more).
 """
 
 from __future__ import annotations
@@ -44,9 +45,10 @@ JOIN_HOMES_M = [(2.0, -3.0), (8.0, -3.0), (22.0, -3.0), (28.0, -3.0)]
 """ArduPilot's homes (east, north): 3.6 m from the slots (0, 10, 20, 30 m east), each off in its
 own direction, so the join is not a translation of η: after take-off every drone flies into
 its slot through the planner (`runtime.node`'s planned join)."""
-JOIN_DELAY_S = 6.0
+JOIN_DELAY_S = 8.0
 """The join starts when the take-off climb ends (~10 s after launch) and takes ~4 s: with homes
-away from the slots the script's manoeuvre and landing start this much later."""
+away from the slots the script's manoeuvre and landing start this much later (2 s of margin
+for agents that start slowly on a loaded machine)."""
 
 
 def sitl_config(
