@@ -57,6 +57,12 @@ PX4_MAX_INSTANCE = 200
 HOME = (-35.363261, 149.165230, 584.0)
 """ArduPilot's CMAC field; the start scripts use it too."""
 PX4_HOME = (47.397742, 8.545594, 488.0)
+PX4_SITL_PARAMS: dict[str, str] = {"MPC_XY_VEL_I_ACC": "1.0"}
+"""Set on every PX4 instance through PX4's own SITL override (rcS: `PX4_PARAM_<name>`), unless
+the environment sets it. The SIH quadrotor's linear drag (SIH_KDV 1 N/(m/s) on SIH_MASS 1 kg:
+1 m/s² at 1 m/s) is cancelled only by the velocity loop's integrator, which PX4's stock 0.4
+builds over many seconds; 1.0 (PX4's range 0–60, the gain meant for steady disturbances) does it
+in a few. Same value in `agents/sitl/start_px4_sitl.sh`; numbers in `agents/sitl/README.md`."""
 WATCH_SYSID = 254
 
 
@@ -243,10 +249,17 @@ class SitlProcess:
             return ""
 
 
-def east_of(home: tuple[float, float, float], east_m: float) -> tuple[float, float, float]:
-    """The point `east_m` east of `home` (equirectangular, ArduPilot's Earth radius)."""
+def offset_of(
+    home: tuple[float, float, float], east_m: float, north_m: float = 0.0
+) -> tuple[float, float, float]:
+    """The point `east_m` east and `north_m` north of `home` (equirectangular, ArduPilot's
+    Earth radius, the inverse of the adapter's `frames.origin_offset_from_fix`)."""
     lat, lon, alt = home
-    return lat, lon + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat)))), alt
+    return (
+        lat + math.degrees(north_m / EARTH_RADIUS_M),
+        lon + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat)))),
+        alt,
+    )
 
 
 @dataclass
@@ -346,6 +359,10 @@ def start_px4(
         "PX4_HOME_LAT": f"{home[0]:.7f}",
         "PX4_HOME_LON": f"{home[1]:.7f}",
         "PX4_HOME_ALT": f"{home[2]:g}",
+        **{
+            f"PX4_PARAM_{name}": os.environ.get(f"PX4_PARAM_{name}", value)
+            for name, value in PX4_SITL_PARAMS.items()
+        },
     }
     argv = [
         str(bin_dir / "px4"),
@@ -498,6 +515,18 @@ class Watch:
                 return
         raise AssertionError(f"{self.instance.autopilot}{self.instance.number}: {name} not set")
 
+    def get_param(self, name: str, timeout_s: float = 5.0) -> float:
+        """PARAM_REQUEST_READ, repeated until the autopilot answers."""
+        self.params.pop(name, None)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._send(
+                lambda mav: mav.param_request_read_send(self.instance.sysid, 1, name.encode(), -1)
+            )
+            if wait_until(lambda: name in self.params, 1.0):
+                return self.params[name]
+        raise AssertionError(f"{self.instance.autopilot}{self.instance.number}: no {name}")
+
     def set_mode(self, custom_mode: int) -> None:
         """DO_SET_MODE as another ground station would (ArduPilot: custom mode number)."""
         self.command(mavlink2.MAV_CMD_DO_SET_MODE, 1.0, float(custom_mode))
@@ -547,7 +576,8 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, period_s: float 
 # ----------------------------------------------------------------------------- fleets
 @dataclass
 class Fleet:
-    """N instances of one autopilot, each watched; homes `spacing_m` apart along east."""
+    """N instances of one autopilot, each watched; homes `spacing_m` apart along east, or
+    where `homes_m` (east, north of the first's default home) says."""
 
     instances: list[Instance]
     watches: list[Watch]
@@ -565,10 +595,14 @@ def fleet(
     boot_speedup: float = 5.0,
     ready_timeout_s: float = 90.0,
     extra_params: dict[str, float] | None = None,
+    homes_m: list[tuple[float, float]] | None = None,
 ) -> Iterator[Fleet]:
     """Start `count` instances, wait until each is ready (per the adapter's own readiness
     rule), ArduPilot booted at `boot_speedup` and then switched to real time (SIM_SPEEDUP 1,
     since agents run on the wall clock); stop everything on exit."""
+    if homes_m is None:
+        homes_m = [(k * spacing_m, 0.0) for k in range(count)]
+    assert len(homes_m) == count, (homes_m, count)
     workdir = Path(tempfile.mkdtemp(prefix=f"sf-sitl-{autopilot}-"))
     found_ap, found_px4 = find_ardupilot(), find_px4()
     if autopilot == "ardupilot":
@@ -583,13 +617,13 @@ def fleet(
             where = workdir / f"{autopilot}{number}"
             if autopilot == "ardupilot":
                 assert found_ap is not None, "no ArduPilot SITL (the fixture skips first)"
-                home = east_of(HOME, k * spacing_m)
+                home = offset_of(HOME, *homes_m[k])
                 instances.append(
                     start_ardupilot(found_ap, number, where, home, boot_speedup, extra_params)
                 )
             else:
                 assert found_px4 is not None, "no PX4 SITL (the fixture skips first)"
-                home = east_of(PX4_HOME, k * spacing_m)
+                home = offset_of(PX4_HOME, *homes_m[k])
                 bin_dir = px4_bin_dir(found_px4, workdir)
                 instances.append(start_px4(found_px4, number, where, home, bin_dir))
         for inst in instances:

@@ -1,6 +1,7 @@
 """One real SITL vehicle per autopilot, flown by a pilot process (`pilot.py`) through the adapter:
 take off, 1 m/s legs without and with velocity feed-forward, a 2 s SIGSTOP of the pilot in
-mid-flight (what is reported, where the drone goes), land.
+mid-flight (what is reported, where the drone goes), the operator's hold and then references
+again (the agent node's `activate`: formation flight resumes without a takeoff), land.
 
 Tracking: over the second half of each 8 s leg (the first half includes the acceleration), the
 median lag of the estimate behind the reference along the motion, and |reference − estimate|.
@@ -69,17 +70,29 @@ def pause(proc: subprocess.Popen[str], record: dict[str, float]) -> None:
 
 def tracking_error_m(leg: dict[str, Any]) -> dict[str, float]:
     """Over the second half of a leg: the median lag along the motion (reference ahead of the
-    estimate), the median distance |reference − estimate| and its maximum."""
+    estimate) and the median and largest distance |reference − estimate|, the reference taken
+    at the estimate's own time (when its LOCAL_POSITION_NED arrived: up to one telemetry
+    period, 0.1 s, before the sample); `lag_at_sample_m`: against the reference of the
+    sample's tick instead (what this test measured before). `clock_rate`: the autopilot's
+    clock (time_boot_ms) against the host's over that half: a lockstep SITL on a loaded
+    machine runs below 1."""
     samples = np.asarray(leg["samples"], dtype=np.float64)
     steady = samples[len(samples) // 2 :]
-    error = steady[:, 1:3] - steady[:, 3:5]
+    tick_s, estimate_s = samples[:, 6], steady[:, 7]
+    reference = np.column_stack(
+        [np.interp(estimate_s, tick_s, samples[:, 1]), np.interp(estimate_s, tick_s, samples[:, 2])]
+    )
+    error = reference - steady[:, 3:5]
     direction = np.asarray(leg["velocity"], dtype=np.float64)
     direction /= np.linalg.norm(direction)
     distance = np.hypot(error[:, 0], error[:, 1])
+    autopilot_s, half_s = steady[:, 8], tick_s[len(samples) // 2 :]
     return {
         "lag_m": float(np.median(error @ direction)),
         "distance_m": float(np.median(distance)),
         "max_distance_m": float(distance.max()),
+        "lag_at_sample_m": float(np.median((steady[:, 1:3] - steady[:, 3:5]) @ direction)),
+        "clock_rate": float((autopilot_s[-1] - autopilot_s[0]) / (half_s[-1] - half_s[0])),
     }
 
 
@@ -92,13 +105,15 @@ def events(lines: list[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
 
 
 def tracking_steps() -> list[dict[str, Any]]:
-    """Take off; two 8 s legs at 1 m/s, position only and then with feed-forward."""
+    """Take off; two 8 s legs at 1 m/s on the autopilot's clock (`pilot.Pilot.leg`), position
+    only and then with feed-forward."""
+    leg = {"seconds": 8.0, "clock": "autopilot"}
     return [
         {"takeoff": 5.0},
         {"hover": 1.0},
-        {"leg": [0.0, 1.0], "seconds": 8.0, "feedforward": False, "name": "position_only"},
+        {"leg": [0.0, 1.0], **leg, "feedforward": False, "name": "position_only"},
         {"hover": 1.5},
-        {"leg": [0.0, -1.0], "seconds": 8.0, "feedforward": True, "name": "feedforward"},
+        {"leg": [0.0, -1.0], **leg, "feedforward": True, "name": "feedforward"},
         {"hover": 1.0},
     ]
 
@@ -115,6 +130,34 @@ def stopped_leg(name: str, east_m_s: float) -> list[dict[str, Any]]:
         },
         {"hover": 2.5},
     ]
+
+
+def hold_then_leg(east_m_s: float) -> list[dict[str, Any]]:
+    """The operator's hold for 2 s, then a 3 s leg: its references resume formation flight."""
+    return [
+        {"hold": 2.0},
+        {"leg": [east_m_s, 0.0], "seconds": 3.0, "feedforward": True, "name": "after_hold"},
+    ]
+
+
+def check_hold_then_leg(lines: list[dict[str, Any]], watch: Watch) -> dict[str, Any]:
+    """The hold and what followed: the mode it held in, the autopilot's modes from the hold to
+    the end of the leg, how far the drone moved in the leg and when the resume came."""
+    (held,) = [line for line in lines if line["kind"] == "held"]
+    (resumed,) = [
+        e for e in events(lines, "operator") if e["text"].startswith("formation reference after")
+    ]
+    leg = legs(lines)["after_hold"]
+    samples = np.asarray(leg["samples"], dtype=np.float64)
+    hold_s = held["t"] - 2.0
+    return {
+        "phase": held["status"]["phase"],
+        "held_mode": held["status"]["mode"],
+        "modes": [m for t, m, _ in watch.modes if hold_s - 0.2 < t <= samples[-1, 0]],
+        "resumed_after_s": resumed["event_t"] - held["t"],
+        "resume_text": resumed["text"],
+        "moved_m": float(np.hypot(*(samples[-1, 3:5] - samples[0, 3:5]))),
+    }
 
 
 def window(watch: Watch, start_s: float, end_s: float) -> dict[str, Any]:
@@ -195,6 +238,7 @@ def test_ardupilot_feedforward_and_failsafe(ardupilot_sitl: object) -> None:
                 *stopped_leg("pause_gcs_failsafe", -1.0),
                 {"resume": 30.0},  # the operator resumes formation flight
                 {"hover": 1.0},
+                *hold_then_leg(1.0),
                 {"land": 60.0},
             ],
         }
@@ -206,6 +250,7 @@ def test_ardupilot_feedforward_and_failsafe(ardupilot_sitl: object) -> None:
         default, gcs = records["pause_default"], records["pause_gcs_failsafe"]
         out["pause_default"] = window(watch, default["stop"], default["cont"] + 2.0)
         out["pause_gcs_failsafe"] = window(watch, gcs["stop"], gcs["cont"] + 3.0)
+        out["hold_then_leg"] = check_hold_then_leg(lines, watch)
         print(json.dumps(out))
         print(
             "\n".join(
@@ -245,6 +290,11 @@ def test_ardupilot_feedforward_and_failsafe(ardupilot_sitl: object) -> None:
     altitude = out["pause_gcs_failsafe"]["altitude_m"]
     home = out["pause_gcs_failsafe"]["home_distance_m"]
     assert altitude[1] >= altitude[0] - 0.3 and home[1] <= home[0] + 0.5  # RTL: up, then home
+    # hold, then references again (the node's activate): ArduPilot follows at once in GUIDED
+    hold = out["hold_then_leg"]
+    assert hold["phase"] == "holding" and hold["held_mode"] == "GUIDED", hold
+    assert set(hold["modes"]) <= {"GUIDED"} and hold["resumed_after_s"] < 0.5, hold
+    assert hold["moved_m"] > 2.0, hold
     summary = lines[-1]
     assert summary["kind"] == "summary" and summary["status"]["phase"] == "landed"
     assert summary["counters"]["takeovers"] == 1 and summary["counters"]["setpoints_dropped"] > 0
@@ -256,6 +306,7 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
     again: dict[str, float] = {}
     with fleet("px4", 1) as f:
         inst, watch = f.instances[0], f.watches[0]
+        gains = {name: watch.get_param(name) for name in ("MPC_XY_P", "MPC_XY_VEL_I_ACC")}
         cpu0_s, wall0_s = inst.process.cpu_s(), time.monotonic()
 
         def on_line(line: dict[str, Any], proc: subprocess.Popen[str]) -> None:
@@ -266,13 +317,20 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
 
         plan = {
             "url": inst.agent_url,
-            "options": {"target_system": inst.sysid, "origin_offset_m": [0.0, 0.0]},
+            # PX4 holds a setpoint until the next one: 20 Hz (configs/swarm4-px4-sitl.toml)
+            "options": {
+                "target_system": inst.sysid,
+                "origin_offset_m": [0.0, 0.0],
+                "setpoint_stream_rate_hz": 20.0,
+                "io_rate_hz": 50.0,
+            },
             "steps": [
                 *tracking_steps(),
                 *stopped_leg("pause_offboard_loss", 1.0),
                 {"resume": 30.0},  # the operator resumes formation flight
                 {"reenter": True},  # and switches to the optional policy
                 *stopped_leg("pause_reenter", -1.0),
+                *hold_then_leg(1.0),
                 {"land": 60.0},
             ],
         }
@@ -281,8 +339,10 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
         assert wait_until(watch.disarmed_on_ground, 30.0), watch.modes[-3:]
         out = report("PX4", f, lines)
         out["cpu_percent_sitl"] = cpu_percent
+        out["gains"] = gains
         out["pause_offboard_loss"] = window(watch, record["stop"], record["cont"] + 3.0)
         out["pause_reenter"] = window(watch, again["stop"], again["cont"] + 3.0)
+        out["hold_then_leg"] = check_hold_then_leg(lines, watch)
         print(json.dumps(out))
         print(
             "\n".join(
@@ -296,13 +356,14 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
         )
 
     assert processes_in(f.workdir) == []  # every SITL process is gone
+    assert gains["MPC_XY_VEL_I_ACC"] == pytest.approx(1.0)  # sitl.PX4_SITL_PARAMS in force
     position_only, feedforward = out["tracking_position_only_m"], out["tracking_feedforward_m"]
-    # PX4's SIH holds position only to a few decimetres on a loaded machine (its controllers
-    # are threads that lag under load; ArduPilot's SITL runs physics and control in one loop),
-    # so its lag wanders by ±0.3 m from run to run: the feed-forward must still remove a good
-    # part of it (measured: 0.5–1.1 m less over eight runs)
+    # PX4's SIH estimate wanders by a few decimetres (its velocity and the derivative of its
+    # position differ by up to 0.3 m/s over a second), so its lag varies by ±0.2 m from run to
+    # run: measured with MPC_XY_VEL_I_ACC 1.0 over eight runs, position only 0.86–1.39 m, with
+    # feed-forward −0.19–0.34 m (median 0.15; agents/sitl/README.md)
+    assert abs(feedforward["lag_m"]) <= 0.5 and position_only["lag_m"] > 0.6, out
     assert feedforward["lag_m"] < position_only["lag_m"] - 0.3, out
-    assert position_only["lag_m"] > 0.8, out
     # stop 1 (default policy): reported at once, whatever the 1 Hz HEARTBEAT says yet; nothing
     # streamed, so PX4's failsafe stays in charge until the operator resumes
     takeover, retaken = events(lines, "takeover")
@@ -326,6 +387,12 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
     assert back["event_t"] - again["cont"] < 3.0, back
     after = [m for t, m, _ in watch.modes if t > again["stop"]]
     assert after[0] != "OFFBOARD" and "OFFBOARD" in after  # left, then came back
+    # hold (AUTO_LOITER), then references again (the node's activate): back to OFFBOARD
+    hold = out["hold_then_leg"]
+    assert hold["phase"] == "holding" and hold["held_mode"] == "AUTO_LOITER", hold
+    assert hold["modes"][-1] == "OFFBOARD" and "OFFBOARD" in hold["resume_text"], hold
+    # (its OFFBOARD re-entry streams 1.2 s first: the leg is half over when it follows)
+    assert hold["resumed_after_s"] < 0.5 and hold["moved_m"] > 0.5, hold
     summary = lines[-1]
     assert summary["kind"] == "summary" and summary["status"]["phase"] == "landed"
     assert summary["counters"]["reentries"] == 1 and summary["counters"]["takeovers"] == 2
