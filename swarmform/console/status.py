@@ -34,6 +34,15 @@ WAITING_FOR_TAKEOFF_AFTER_S = 3.0
 spells are the moment between the operator's takeoff and the vehicle arming)."""
 GROUND_MODES = frozenset({"landing", "landed", "failsafe_land"})
 """Modes after which `activate` needs a confirmation on the console (see session)."""
+URGENT_MARKS = (
+    "agent lost",
+    "AUTOPILOT TOOK OVER",
+    "HOLDING",
+    "operator failsafe",
+    "separation guard acted",
+    "fault",
+)
+"""Warnings containing one of these come first on the console: they need the operator now."""
 
 
 @dataclass(frozen=True)
@@ -348,6 +357,9 @@ class SwarmStatus:
         if operator.device_warning:
             warnings.append(f"input: {operator.device_warning}")
         warnings.extend(extra)
+        # A console shows the first lines of a long list: what needs the operator now first
+        # (a drone lost, taken over, holding, in failsafe, guarded), everything else after.
+        warnings.sort(key=lambda w: not any(mark in w for mark in URGENT_MARKS))
         return SwarmSnapshot(
             time_s=now_s,
             rows=tuple(rows),
@@ -357,6 +369,7 @@ class SwarmStatus:
         )
 
     def _row_warnings(self, r: AgentRow) -> list[str]:
+        """One agent's warnings; the ones containing an `URGENT_MARKS` entry go first."""
         out: list[str] = []
         if r.alive is False:
             out.append(f"{r.agent_id}: agent lost (liveliness token gone)")

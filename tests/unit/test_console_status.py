@@ -150,3 +150,22 @@ def test_concurrent_ingestion_is_consistent() -> None:
     assert len(snap.rows) == n_agents
     assert all(row.eta is not None and row.eta[3] == n_msgs - 1 for row in snap.rows)
     assert snaps == sorted(snaps)  # rows only ever appear
+
+
+def test_a_lost_agent_heads_the_warnings_however_many_follow() -> None:
+    """The console shows the first lines of the list: a drone lost comes before every
+    survivor's echo of it, although its row is the last one."""
+    agents = ["a1", "a2", "a3", "a4"]
+    st = SwarmStatus(agents)
+    for k, agent in enumerate(agents):
+        st.on_liveliness(agent, True, 0.0)
+        st.on_state(state(agent, 1, (0.0, 10, 10, float(k), 0)), 0.0)
+    lost = {"a4": NeighbourStatus(alive=False, age_s=2.0, stale=True)}
+    for agent in agents[:3]:
+        st.on_telemetry(telemetry(agent, neighbours=lost), 0.0)
+    st.on_liveliness("a4", False, 0.05)
+    warnings = st.snapshot(0.1).warnings
+    assert warnings[0] == "a4: agent lost (liveliness token gone)"
+    assert [w for w in warnings[1:] if "stale neighbour a4" in w] == [
+        f"{a}: stale neighbour a4" for a in agents[:3]
+    ]
