@@ -376,7 +376,9 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
     flags = [bool(line["reason"]) for line in seen]
     assert flags in ([True, False], [True, False, True, False]), seen
     assert "COM_OF_LOSS_T" in seen[0]["reason"] or "without being asked" in seen[0]["reason"]
-    assert seen[0]["t"] - record["cont"] < 0.6 and seen[2]["t"] - again["cont"] < 0.6, seen
+    assert seen[0]["t"] - record["cont"] < 0.6, seen
+    if len(seen) == 4:  # the second one, when a poll fell inside it, is set at once too
+        assert seen[2]["t"] - again["cont"] < 0.6, seen
     left = next(t for t, m, _ in watch.modes if t > record["stop"] and m != "OFFBOARD")
     assert left - record["stop"] < PAUSE_S + 0.5
     (resumed,) = [e for e in events(lines, "operator") if "resumes" in e["text"]]
