@@ -40,7 +40,7 @@ URGENT_MARKS = (
     "HOLDING",
     "operator failsafe",
     "separation guard acted",
-    "fault",
+    ": fault: ",
 )
 """Warnings containing one of these come first on the console: they need the operator now."""
 
