@@ -51,7 +51,7 @@ from swarmform.core import (
     vrb_position,
     xi_from_p_coll,
 )
-from swarmform.core.guard import GuardParams, Neighbours, guard_reference
+from swarmform.core.guard import AGE, GuardParams, Neighbours, guard_reference
 
 FloatArray = NDArray[np.float64]
 REPO = Path(__file__).resolve().parent.parent
@@ -266,25 +266,26 @@ def main() -> int:
             prm_piqp = params_for(n, xi, cset, "piqp")
             first = step(formation, prm, inputs[0]).diagnostics
 
-            # the guard after the step, as the planner runs it: neighbours' reported
-            # references and positions (here their slots), ages of one tick, obstacles
+            # the guard after the step, as the planner runs it: the node's neighbour table
+            # (core.guard layout; references and positions here the slots), one index for
+            # the neighbours heard, this tick's ages (one tick), obstacles
             refs = np.array([vrb_position(i.eta, base[i.index]) for i in inputs])
             gparams = GuardParams(0.1, 2.0, 3.0, xi, 0.5)
             others = [np.array([j for j in range(n) if j != k], dtype=np.intp) for k in range(n)]
             cov_all = inputs[0].covariances_m2
-            ages = np.full(n - 1, 0.1)
-            follows = np.ones(n - 1, dtype=bool)
+            table = Neighbours.of(refs, refs, cov_all, radii, np.zeros(n), np.ones(n, bool)).table
+            ages = [0.1] * (n - 1)
 
-            ctx = (others, refs, cov_all, radii, ages, follows, gparams)
+            ctx = (others, table, refs, cov_all, radii, ages, gparams)
 
             def run(k: int, prm: ControllerParams = prm, f: Formation = formation,
                     inp: list[StepInput] = inputs, g: tuple[Any, ...] = ctx) -> object:
                 res = step(f, prm, inp[k])
-                oth, rf, cv, rd, ag, fl, gp = g
-                o = oth[k]
-                nb = Neighbours(rf[o], rf[o], cv[o], rd[o], ag, fl)
-                return guard_reference(res.reference_m, rf[k], float(rd[k]), cv[k], nb, gp,
-                                       inp[k].obstacles)
+                oth, tb, rf, cv, rd, ag, gp = g
+                rows = tb[oth[k]]
+                rows[:, AGE] = ag
+                return guard_reference(res.reference_m, rf[k], float(rd[k]), cv[k],
+                                       Neighbours(rows), gp, inp[k].obstacles)
 
             def run_diag(k: int, prm: ControllerParams = prm, f: Formation = formation,
                          inp: list[StepInput] = inputs) -> object:

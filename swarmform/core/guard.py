@@ -98,15 +98,78 @@ class GuardParams(NamedTuple):
     obstacle_clearance_m: float = 0.0
 
 
-class Neighbours(NamedTuple):
-    """What K neighbours last reported about themselves (arrays over K)."""
+REFERENCE = slice(0, 2)
+POSITION = slice(2, 4)
+COVARIANCE = slice(4, 8)
+RADIUS = 8
+AGE = 9
+ALONE = 10
+COLUMNS = 11
+"""Columns of :attr:`Neighbours.table`: ``rho_j`` (x, y), ``mu_j`` (x, y), ``Sigma_j``
+(xx, xy, yx, yy), ``r_j``, ``a_j``, and 1.0 for a neighbour that does not follow the
+formation (lost, unhealthy: it does not run this guard, row 3) or 0.0 for one that does
+(rows 1 + 2)."""
 
-    reference_m: FloatArray  # (K,2) rho_j, the reference each sent to its vehicle
-    position_m: FloatArray  # (K,2) mu_j, its position estimate
-    covariance_m2: FloatArray  # (K,2,2) Sigma_j as reported
-    radius_m: FloatArray  # (K,) r_j
-    age_s: FloatArray  # (K,) a_j, since the tick the report was computed at
-    following: BoolArray  # (K,) runs this guard and follows the formation (rows 1 + 2)
+
+class Neighbours(NamedTuple):
+    """What K neighbours last reported about themselves, one row of ``table`` each (columns
+    above). One array rather than six, because the guard runs every tick on every agent and a
+    numpy call costs about a microsecond whatever its size: the node keeps its neighbour table
+    in this layout and hands the rows over with one index, and the quick check reads a row
+    whole."""
+
+    table: FloatArray  # (K, COLUMNS)
+
+    @classmethod
+    def of(
+        cls,
+        reference_m: FloatArray,
+        position_m: FloatArray,
+        covariance_m2: FloatArray,
+        radius_m: FloatArray,
+        age_s: FloatArray,
+        following: BoolArray,
+    ) -> Neighbours:
+        """From (K,2) ``rho_j``, (K,2) ``mu_j``, (K,2,2) ``Sigma_j``, (K,) ``r_j`` and ``a_j``."""
+        table = np.empty((radius_m.shape[0], COLUMNS))
+        table[:, REFERENCE] = reference_m
+        table[:, POSITION] = position_m
+        table[:, COVARIANCE] = covariance_m2.reshape(-1, 4)
+        table[:, RADIUS] = radius_m
+        table[:, AGE] = age_s
+        table[:, ALONE] = np.where(following, 0.0, 1.0)
+        return cls(table)
+
+    @property
+    def reference_m(self) -> FloatArray:
+        """(K,2) ``rho_j``, the reference each sent to its vehicle."""
+        return self.table[:, REFERENCE]
+
+    @property
+    def position_m(self) -> FloatArray:
+        """(K,2) ``mu_j``, its position estimate."""
+        return self.table[:, POSITION]
+
+    @property
+    def covariance_m2(self) -> FloatArray:
+        """(K,2,2) ``Sigma_j`` as reported."""
+        return self.table[:, COVARIANCE].reshape(-1, 2, 2)
+
+    @property
+    def radius_m(self) -> FloatArray:
+        """(K,) ``r_j``."""
+        return self.table[:, RADIUS]
+
+    @property
+    def age_s(self) -> FloatArray:
+        """(K,) ``a_j``, since the tick the report was computed at."""
+        return self.table[:, AGE]
+
+    @property
+    def following(self) -> BoolArray:
+        """(K,) runs this guard and follows the formation (rows 1 + 2; else row 3)."""
+        out: BoolArray = self.table[:, ALONE] == 0.0
+        return out
 
 
 class GuardResult(NamedTuple):
@@ -160,7 +223,7 @@ def guard_rows(
 ) -> tuple[FloatArray, FloatArray, IntArray]:
     """The half-planes of the module docstring: ``(normals (m,2), beta (m,), owner (m,))``,
     ``owner`` the neighbour index of each row (-1 for obstacle rows); ``anchor_m`` is ``P``."""
-    k = int(nb.radius_m.shape[0])
+    k = int(nb.table.shape[0])
     px, py = float(anchor_m[0]), float(anchor_m[1])
     fx = float(proposed_m[0])
     fy = float(proposed_m[1])
@@ -210,7 +273,7 @@ def guard_rows(
 
 
 SMALL_ROWS = 24
-"""Up to this many neighbours plus obstacles the quick check runs on Python floats."""
+"""Up to this many neighbours (or obstacles) the quick check runs on Python floats alone."""
 
 
 def provably_clear(
@@ -224,84 +287,79 @@ def provably_clear(
 ) -> bool:
     """A cheap sufficient test that no row is violated at the proposal: each row's slack is
     at least its value at ``P`` minus ``||x - P||`` (rows are unit-normal half-planes whose
-    normal points from the other party towards ``P``, so ``n^T (P - q) = ||P - q||``)."""
-    px, py = floats(anchor_m[:2])
-    qx, qy = floats(proposed_m[:2])
+    normal points from the other party towards ``P``, so ``n^T (P - q) = ||P - q||``).
+
+    Beyond :data:`SMALL_ROWS` neighbours, one vectorised bound first sets aside those that
+    cannot be near (most of a large swarm); the rest are tested one by one on floats."""
+    px, py = floats(anchor_m)
+    qx, qy = floats(proposed_m)
     moved = math.hypot(qx - px, qy - py)
     i_xx, c_xy, c_yx, i_yy = floats(own_covariance_m2.ravel())
     i_xy = 0.5 * (c_xy + c_yx)
-    k = int(nb.radius_m.shape[0])
-    m = 0 if obstacles_m is None else int(obstacles_m.shape[0])
     eps, xi, v, dt = params.clearance_m, params.xi, params.v_max_m_s, params.dt_s
-    if k + m <= SMALL_ROWS:
-        if m:
-            assert obstacles_m is not None
-            inflation = required_distance_m(
-                own_radius_m, params.obstacle_clearance_m, xi, lambda_max(i_xx, i_xy, i_yy)
-            )
-            for ox, oy, orad in obstacles_m.tolist():
-                if math.hypot(px - ox, py - oy) - moved < orad + inflation:
-                    return False
-        if k == 0:
-            return True
-        refs = nb.reference_m.tolist()
-        pos = nb.position_m.tolist()
-        covs = nb.covariance_m2.reshape(-1, 4).tolist()
-        for j, (r_j, a_j, follows) in enumerate(
-            zip(nb.radius_m.tolist(), nb.age_s.tolist(), nb.following.tolist(), strict=True)
-        ):
-            if follows:
-                e_j = unseen_motion_m(a_j, dt, v)
-                gap = math.hypot(px - refs[j][0], py - refs[j][1])
-                if 0.5 * gap - moved < 0.5 * (own_radius_m + r_j + eps) + e_j:
-                    return False
-            cj = covs[j]
-            lam = lambda_max(i_xx + cj[0], i_xy + 0.5 * (cj[1] + cj[2]), i_yy + cj[3])
-            zone = required_distance_m(own_radius_m + r_j, 0.0 if follows else eps, xi, lam)
-            if math.hypot(px - pos[j][0], py - pos[j][1]) - moved < zone + v * a_j:
-                return False
-        return True
-    if m:
-        assert obstacles_m is not None
+    if obstacles_m is not None and obstacles_m.shape[0]:
         inflation = required_distance_m(
             own_radius_m, params.obstacle_clearance_m, xi, lambda_max(i_xx, i_xy, i_yy)
         )
-        gap_o = np.hypot(px - obstacles_m[:, 0], py - obstacles_m[:, 1]) - obstacles_m[:, 2]
-        if float(gap_o.min()) - moved < inflation:
+        if obstacles_m.shape[0] <= SMALL_ROWS:
+            for ox, oy, orad in obstacles_m.tolist():
+                if math.hypot(px - ox, py - oy) - moved < orad + inflation:
+                    return False
+        else:
+            o = obstacles_m
+            gap_o = np.hypot(px - o[:, 0], py - o[:, 1]) - o[:, 2]
+            if float(gap_o.min()) - moved < inflation:
+                return False
+    table = nb.table
+    if table.shape[0] == 0:
+        return True
+    if table.shape[0] <= SMALL_ROWS:
+        rows = table.tolist()
+    else:
+        idx = _maybe_near(px, py, moved, own_radius_m, i_xx + i_yy, nb, params)
+        if idx.shape[0] == 0:
+            return True
+        rows = table[idx].tolist()
+    r_i = own_radius_m
+    for rx, ry, mx, my, cxx, cxy, cyx, cyy, r_j, a_j, alone_j in rows:
+        if not alone_j:
+            gap = math.hypot(px - rx, py - ry)
+            if 0.5 * gap - moved < 0.5 * (r_i + r_j + eps) + unseen_motion_m(a_j, dt, v):
+                return False
+        lam = lambda_max(i_xx + cxx, i_xy + 0.5 * (cxy + cyx), i_yy + cyy)
+        zone = required_distance_m(r_i + r_j, eps if alone_j else 0.0, xi, lam)
+        if math.hypot(px - mx, py - my) - moved < zone + v * a_j:
             return False
-    if k == 0:
-        return True
-    flat = nb.covariance_m2.reshape(-1, 4)
-    gap_p = np.hypot(px - nb.position_m[:, 0], py - nb.position_m[:, 1])
-    gap_r = np.hypot(px - nb.reference_m[:, 0], py - nb.reference_m[:, 1])
-    # one bound for every neighbour first (lambda_max <= trace, Weyl, sqrt(a+b) <= sqrt a +
-    # sqrt b): most neighbours of a large swarm are far away
-    trace_max = float((flat[:, 0] + flat[:, 3]).max())
-    spread = xi * (math.sqrt(max(i_xx + i_yy, 0.0)) + math.sqrt(max(trace_max, 0.0)))
-    a_max = float(nb.age_s.max())
-    reach = own_radius_m + float(nb.radius_m.max()) + eps
-    near = (gap_p - moved < reach + spread + v * a_max) | (
-        0.5 * gap_r - moved < 0.5 * reach + unseen_motion_m(a_max, dt, v)
-    )
-    idx = np.flatnonzero(near)
-    if idx.shape[0] == 0:
-        return True
-    if idx.shape[0] <= SMALL_ROWS:
-        subset = Neighbours(
-            nb.reference_m[idx], nb.position_m[idx], nb.covariance_m2[idx], nb.radius_m[idx],
-            nb.age_s[idx], nb.following[idx],
-        )
-        return provably_clear(
-            anchor_m, proposed_m, own_radius_m, own_covariance_m2, subset, params, None
-        )
-    lam_k = lambda_max(i_xx + flat[:, 0], i_xy + 0.5 * (flat[:, 1] + flat[:, 2]), i_yy + flat[:, 3])
-    zone_k = required_distance_m(
-        own_radius_m + nb.radius_m, 0.0, xi, lam_k
-    ) + np.where(nb.following, 0.0, eps) + v * nb.age_s
-    if bool(np.any(gap_p - moved < zone_k)):
-        return False
-    need = 0.5 * (own_radius_m + nb.radius_m + eps) + unseen_motion_m(nb.age_s, dt, v)
-    return not bool(np.any(nb.following & (0.5 * gap_r - moved < need)))
+    return True
+
+
+def _maybe_near(
+    px: float,
+    py: float,
+    moved_m: float,
+    own_radius_m: float,
+    own_trace_m2: float,
+    nb: Neighbours,
+    params: GuardParams,
+) -> IntArray:
+    """Rows of :func:`provably_clear` that one bound for all neighbours cannot clear: the
+    largest radius, age and covariance entries of the table stand in for every row's
+    (``lambda_max <= trace`` and Weyl, ``sqrt(a + b) <= sqrt a + sqrt b``), and the
+    distances are compared squared (the thresholds are positive). Row 2's clearance is 0 for
+    a following neighbour, so the eps of row 3 counts only when one is not following."""
+    eps, v = params.clearance_m, params.v_max_m_s
+    table = nb.table
+    cxx, _cxy, _cyx, cyy, r_max, a_max, alone = table[:, COVARIANCE.start :].max(axis=0).tolist()
+    spread = params.xi * (math.sqrt(max(own_trace_m2, 0.0)) + math.sqrt(max(cxx + cyy, 0.0)))
+    reach = own_radius_m + r_max
+    to_ref = reach + eps + 2.0 * (unseen_motion_m(a_max, params.dt_s, v) + moved_m)
+    to_pos = reach + eps * alone + spread + v * a_max + moved_m
+    d = table[:, : POSITION.stop] - np.array([px, py, px, py])
+    d *= d
+    inflate = 1.0 + 1e-12  # rounding of the squares never makes the bound clear a row
+    near = d[:, 0] + d[:, 1] < to_ref * to_ref * inflate
+    near |= d[:, 2] + d[:, 3] < to_pos * to_pos * inflate
+    return np.flatnonzero(near)
 
 
 def guard_reference(
@@ -316,7 +374,7 @@ def guard_reference(
     """The guarded reference (module docstring). ``in_force_m`` is ``P``, the reference last
     sent (None before the first: the proposal is its own anchor)."""
     anchor = proposed_m if in_force_m is None else in_force_m
-    k = int(nb.radius_m.shape[0])
+    k = int(nb.table.shape[0])
     if provably_clear(
         anchor, proposed_m, own_radius_m, own_covariance_m2, nb, params, obstacles_m
     ):

@@ -75,6 +75,26 @@ def _matrix(phi: float, sx: float, sy: float) -> tuple[float, float, float, floa
     return cos_p * sx, -sin_p * sy, sin_p * sx, cos_p * sy
 
 
+def point_displacement_m(
+    eta: Sequence[float],
+    step: Sequence[float],
+    base_new: tuple[float, float],
+    base_old: tuple[float, float],
+) -> float:
+    """``||q(eta + step; c') - q(eta; c)||`` (eq. 2) of one point, on floats: the step's own
+    reference checks this first (:func:`displacement_factor` only when it exceeds the
+    limit)."""
+    phi, sx, sy, _tx, _ty = eta
+    dphi, dsx, dsy, dtx, dty = step
+    a0, a1, a2, a3 = _matrix(phi, sx, sy)
+    b0, b1, b2, b3 = _matrix(phi + dphi, sx + dsx, sy + dsy)
+    nx, ny = base_new
+    ox, oy = base_old
+    dx = b0 * nx + b1 * ny + dtx - (a0 * ox + a1 * oy)
+    dy = b2 * nx + b3 * ny + dty - (a2 * ox + a3 * oy)
+    return math.hypot(dx, dy)
+
+
 def max_displacement_m(
     eta: StepLike,
     step: StepLike,
@@ -83,16 +103,14 @@ def max_displacement_m(
 ) -> float:
     """``max_k ||q_k(eta + step; c'_k) - q_k(eta; c_k)||`` (eq. 2) over the rows of the
     (K,2) ``base_new_m`` (c') and ``base_old_m`` (c)."""
+    if base_new_m.shape[0] == 1:
+        nx, ny = floats(base_new_m[0])
+        ox, oy = floats(base_old_m[0])
+        return point_displacement_m(floats(eta), floats(step), (nx, ny), (ox, oy))
     phi, sx, sy, _tx, _ty = floats(eta)
     dphi, dsx, dsy, dtx, dty = floats(step)
     a0, a1, a2, a3 = _matrix(phi, sx, sy)
     b0, b1, b2, b3 = _matrix(phi + dphi, sx + dsx, sy + dsy)
-    if base_new_m.shape[0] == 1:
-        nx, ny = floats(base_new_m[0])
-        ox, oy = floats(base_old_m[0])
-        dx = b0 * nx + b1 * ny + dtx - (a0 * ox + a1 * oy)
-        dy = b2 * nx + b3 * ny + dty - (a2 * ox + a3 * oy)
-        return math.hypot(dx, dy)
     new_x, new_y = base_new_m[:, 0], base_new_m[:, 1]
     old_x, old_y = base_old_m[:, 0], base_old_m[:, 1]
     vx = b0 * new_x + b1 * new_y - a0 * old_x - a1 * old_y + dtx

@@ -28,7 +28,12 @@ from swarmform.core.chance import lambda_max, required_distance_m
 from swarmform.core.consensus import consensus_term
 from swarmform.core.constraints import PlannedPairs, project_scale
 from swarmform.core.formation import Formation, PairSet
-from swarmform.core.limits import displacement_factor, speed_factor
+from swarmform.core.limits import (
+    DISPLACEMENT_REL_TOL,
+    displacement_factor,
+    point_displacement_m,
+    speed_factor,
+)
 from swarmform.core.transform import _jacobian_entries, _pinv_entries
 
 FloatArray = NDArray[np.float64]
@@ -316,15 +321,21 @@ def step(formation: Formation, params: ControllerParams, inp: StepInput) -> Step
     rate = [v * b for v in rate]
     # eq. 40 bounds the linearised velocity; the reference itself must not move further than
     # v_max dt: the own point, or every point when the copy carries every robot's repulsion
-    if params.repulsion_set == "all":
-        base_new = formation.base_m
-        base_old = base_new if inp.previous_base_m is None else inp.previous_base_m
+    limit_m = params.v_max_m_s * dt
+    step_l = [dt * v for v in rate]
+    own_only = params.repulsion_set != "all" and inp.previous_base_m is None
+    if own_only and point_displacement_m(
+        (phi, sx, sy, tx, ty), step_l, (cx, cy), (cx, cy)
+    ) <= limit_m * (1.0 + DISPLACEMENT_REL_TOL):
+        alpha = 1.0
     else:
-        base_new = formation.base_m[i : i + 1]
-        base_old = base_new if inp.previous_base_m is None else inp.previous_base_m[i : i + 1]
-    alpha = displacement_factor(
-        eta, [dt * v for v in rate], base_new, base_old, params.v_max_m_s * dt
-    )
+        if params.repulsion_set == "all":
+            base_new = formation.base_m
+            base_old = base_new if inp.previous_base_m is None else inp.previous_base_m
+        else:
+            base_new = formation.base_m[i : i + 1]
+            base_old = base_new if inp.previous_base_m is None else inp.previous_base_m[i : i + 1]
+        alpha = displacement_factor(eta, step_l, base_new, base_old, limit_m)
     if alpha < 1.0:
         rate = [v * alpha for v in rate]
         b *= alpha

@@ -68,6 +68,7 @@ from numpy.typing import NDArray
 from swarmform import core
 from swarmform.config.models import RuntimeConfig, SwarmformConfig
 from swarmform.core import chance as core_chance
+from swarmform.core import guard as core_guard
 from swarmform.core import real as core_real
 from swarmform.runtime.safety import PlannerSafety, SafetyReport, guard_neighbours
 
@@ -308,7 +309,13 @@ class FormationAgent:
         self._nb_eta = np.zeros((n, 5))
         self._nb_eta_rate = np.zeros((n, 5))
         self._nb_cov = self._default_cov.copy()
-        self._nb_position = np.zeros((n, 2))
+        # what the guard reads of each neighbour, in its layout (core.guard.Neighbours): the
+        # reference and position columns are the table's own views, Σ is written with them,
+        # the age each tick
+        self._nb_report = np.zeros((n, core_guard.COLUMNS))
+        self._nb_report[:, core_guard.RADIUS] = self.formation.radii_m
+        self._nb_reference = self._nb_report[:, core_guard.REFERENCE]
+        self._nb_position = self._nb_report[:, core_guard.POSITION]
         self._heard = [False] * n
         self._nb_healthy = [True] * n
         self._nb_alive = [True] * n
@@ -320,7 +327,7 @@ class FormationAgent:
         self._others = [j for j in range(n) if j != self.index]
         self._commands = CommandHistory(span_s=self.max_lead_s + 1.0)
         self._start_positions = core.vrb_positions(self.eta, self.formation.base_m)
-        self._nb_reference = self._start_positions.copy()
+        self._nb_reference[:] = self._start_positions
         self._started_at_s: float | None = None
         self.safety = PlannerSafety(self.ids, self.index, self.params, self.formation.radii_m)
 
@@ -420,6 +427,7 @@ class FormationAgent:
         self._nb_eta[j] = values
         self._nb_eta_rate[j] = 0.0 if eta_rate is None else eta_rate
         self._nb_cov[j] = cov
+        self._nb_report[j, core_guard.COVARIANCE] = cov.ravel()
         self._nb_position[j] = position_m
         self._nb_reference[j] = position_m if reference_m is None else reference_m
         self._nb_healthy[j] = healthy
@@ -567,11 +575,12 @@ class FormationAgent:
         obstacles = self._static_obstacles
         if extra_obstacles:
             obstacles = np.vstack([obstacles, np.asarray(extra_obstacles, dtype=np.float64)])
-        ages = {j: views[self.ids[j]].age_s for j in self._others}
-        lost_of = {j: views[self.ids[j]].lost for j in self._others}
-        nb, rows = guard_neighbours(
-            self._others, self._heard, lost_of, self._nb_reference, self._nb_position,
-            reported, self.formation.radii_m, ages,
+        heard = [j for j in self._others if self._heard[j]]
+        nb = guard_neighbours(
+            self._nb_report,
+            heard,
+            [views[self.ids[j]].age_s for j in heard],
+            [not views[self.ids[j]].lost for j in heard],
         )
         formation, eta, result, reference, report = self.safety.step(
             self.formation,
@@ -588,7 +597,7 @@ class FormationAgent:
             ),
             reported,
             nb,
-            tuple(self.ids[j] for j in rows),
+            tuple(self.ids[j] for j in heard),
         )
         self.formation = formation
         self.eta = eta

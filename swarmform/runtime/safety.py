@@ -331,29 +331,15 @@ def _concat(sets: list[PairSet]) -> PairSet:
 
 
 def guard_neighbours(
-    others: list[int],
-    heard: list[bool],
-    lost: dict[int, bool],
-    reference_m: FloatArray,
-    position_m: FloatArray,
-    covariance_m2: FloatArray,
-    radii_m: FloatArray,
-    age_s: dict[int, float],
-) -> tuple[core_guard.Neighbours, list[int]]:
-    """The guard's view of the neighbours heard from (row order: the returned indices)."""
-    rows = [j for j in others if heard[j]]
-    idx = np.array(rows, dtype=np.intp)
-    return (
-        core_guard.Neighbours(
-            reference_m=reference_m[idx].reshape(-1, 2),
-            position_m=position_m[idx].reshape(-1, 2),
-            covariance_m2=covariance_m2[idx].reshape(-1, 2, 2),
-            radius_m=radii_m[idx],
-            age_s=np.array([age_s[j] for j in rows], dtype=np.float64),
-            following=np.array([not lost[j] for j in rows], dtype=bool),
-        ),
-        rows,
-    )
+    report_table: FloatArray, rows: list[int], age_s: list[float], following: list[bool]
+) -> core_guard.Neighbours:
+    """The guard's view of the neighbours ``rows`` (those heard from): their rows of the
+    node's (N, ``core.guard.COLUMNS``) table with this tick's ages, and whether each follows
+    the formation (not lost)."""
+    table = report_table[np.array(rows, dtype=np.intp)]
+    table[:, core_guard.AGE] = age_s
+    table[:, core_guard.ALONE] = [0.0 if f else 1.0 for f in following]
+    return core_guard.Neighbours(table)
 
 
 def finite_or_none(x: float) -> float | None:
