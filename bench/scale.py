@@ -19,7 +19,8 @@ process listens on its own port and dials the others; no router):
   p50 and CPU per process are printed: what the project costs over the transport itself.
 
 CPU and RSS come from psutil (a dependency of the project). `--state-rate` sets
-`controller.state_rate_hz` of the agents' config (the raw case then publishes at that rate).
+`controller.state_rate_hz` of the agents' config (default: every tick up to 10 Hz, as the
+agents'); the raw case publishes at the agents' state rate.
 
     .venv/bin/python bench/scale.py                       # 8,16,32 at 20 and 10 Hz, ~6 min
     .venv/bin/python bench/scale.py --sizes 32,64 --rates 10 --duration 20
@@ -53,6 +54,7 @@ from common import (
     swarm_toml,
 )
 
+from swarmform.config.models import DEFAULT_STATE_RATE_HZ
 from swarmform.deploy.launch import (
     ROUTER_READY_LINE,
     LaunchNetwork,
@@ -168,7 +170,7 @@ def agents_case(
         "net": "peer" if peer else "router",
         "n": n,
         "rate_hz": rate_hz,
-        "state_rate_hz": state_rate_hz or rate_hz,
+        "state_rate_hz": state_rate_hz or min(rate_hz, DEFAULT_STATE_RATE_HZ),
         "reporting": len(start),
         "missed_pct": 100.0 * missed / max(1, ticks + missed),
         "latency_p50_ms": 1e3 * median(x["p50_s"] for x in lat) if lat else float("nan"),
@@ -345,7 +347,7 @@ def main() -> int:
     cases += [(int(s), True) for s in args.peer_sizes.split(",") if s]
     for rate_hz in (float(r) for r in args.rates.split(",")):
         for n, peer in cases:
-            state_hz = args.state_rate if args.state_rate is not None else rate_hz
+            state_hz = args.state_rate or min(rate_hz, DEFAULT_STATE_RATE_HZ)
             raw = None if args.no_raw else raw_case(n, state_hz, size, args.duration, peer)
             if raw is not None:
                 rows.append(raw)

@@ -158,6 +158,15 @@ MIN_STATE_RATE_HZ = 2.0
 state period at least, and half a second of extrapolation is already a large prediction
 error under an operator's step (the Σ inflation of `runtime.formation_agent` grows with it)."""
 
+DEFAULT_STATE_RATE_HZ = 10.0
+"""The state rate when `controller.state_rate_hz` is not given: every tick up to 10 Hz. Every
+shipped configuration ticks at 10 Hz, so it sends every tick as before; a faster control loop
+keeps 10 Hz states, which bench/scale.py measured at 20 Hz control as the difference between a
+host that carries 16 agents and one that does not (N = 16 through one router: missed ticks
+31.7 % → 2.8 %, state latency p50 20.8 → 3.7 ms; N = 8: p50 2.9 → 1.7 ms, CPU per agent
+10.9 → 5.5 %; README "Scale"), while neighbours bridge one state period with the
+feed-forward rate (the corridor still passes at 5 Hz states)."""
+
 MIN_STATES_PER_STALE = 4
 """`runtime.stale_after_s` must span at least this many state periods, so the loss of a few
 states in a row (a lossy link) is loss, not a neighbour gone stale (`RuntimeConfig`)."""
@@ -167,8 +176,8 @@ class ControllerConfig(_Strict):
     rate_hz: PositiveFloat = 10.0
     state_rate_hz: PositiveFloat | None = None
     """How often an agent publishes its AgentState (and on every mode change); None: every
-    tick, `rate_hz`. A slower state rate cuts the all-to-all load, N·(N−1)·rate samples/s,
-    which is what decides how large a swarm a router or a host carries (issue 12); the
+    tick up to `DEFAULT_STATE_RATE_HZ`. A slower state rate cuts the all-to-all load,
+    N·(N−1)·rate samples/s, which decides how large a swarm a router or a host carries; the
     neighbours bring each copy to their now with its feed-forward rate (eq. 42, `max_lead_s`).
     Between `MIN_STATE_RATE_HZ` and `rate_hz`."""
     consensus_gain: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] = 4.0
@@ -221,9 +230,20 @@ class ControllerConfig(_Strict):
         return 1.0 / self.rate_hz
 
     @property
+    def resolved_state_rate_hz(self) -> float:
+        """`state_rate_hz`, else every tick up to `DEFAULT_STATE_RATE_HZ`."""
+        if self.state_rate_hz is not None:
+            return self.state_rate_hz
+        return min(self.rate_hz, DEFAULT_STATE_RATE_HZ)
+
+    @property
     def state_period_s(self) -> float:
-        """Time between two AgentStates of one agent (`state_rate_hz`, else Δt)."""
-        return 1.0 / (self.rate_hz if self.state_rate_hz is None else self.state_rate_hz)
+        """Time between two AgentStates of one agent (1 / `resolved_state_rate_hz`)."""
+        return 1.0 / self.resolved_state_rate_hz
+
+    @property
+    def state_every_tick(self) -> bool:
+        return self.resolved_state_rate_hz >= self.rate_hz
 
     @property
     def resolved_xi(self) -> float:
@@ -489,9 +509,9 @@ class SwarmformConfig(_Strict):
         n = len(self.swarm.agents)
         _check_consensus(self.controller, n)
         period_s = self.controller.state_period_s
-        # Only a state rate of its own is checked: configurations that send every tick keep
-        # the rules they always had.
-        slower = self.controller.state_rate_hz is not None
+        # Only a state rate below the tick rate is checked: configurations that send every
+        # tick keep the rules they always had.
+        slower = not self.controller.state_every_tick
         if slower and self.runtime.stale_after_s < MIN_STATES_PER_STALE * period_s:
             raise ValueError(
                 f"runtime.stale_after_s = {self.runtime.stale_after_s:g} s spans fewer than "

@@ -13,8 +13,8 @@ schedule in process). Each tick it:
    transitions require (take off, land, hold); applies the shape in force;
 4. steps the planner while the mode plans and the vehicle can fly, and sends the reference
    (with its velocity of this tick, at most v_max, as a feed-forward) to the vehicle;
-5. publishes its `AgentState` at `controller.state_rate_hz` (every tick by default, and at
-   once on a mode change) and its `Telemetry` at `runtime.telemetry_rate_hz`.
+5. publishes its `AgentState` at `controller.state_rate_hz` (every tick up to 10 Hz by
+   default, and at once on a mode change) and its `Telemetry` at `runtime.telemetry_rate_hz`.
 
 Bus callbacks run on the transport's threads: they only append to the inbox under its lock;
 every decision is taken on the ticking thread. Nothing here reads a clock of its own (the
@@ -216,7 +216,7 @@ class AgentNode:
         self._v_max_m_s = config.controller.v_max_m_s
         self._telemetry_period_s = 1.0 / config.runtime.telemetry_rate_hz
         self._state_period_s = config.controller.state_period_s
-        self._state_every_tick = config.controller.state_rate_hz is None
+        self._state_every_tick = config.controller.state_every_tick
         self._next_state_s = float("-inf")
         self._state_mode: Mode | None = None
         self._seq = seq_base

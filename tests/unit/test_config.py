@@ -246,12 +246,25 @@ def test_key_lines_follow_tables_arrays_and_multiline_values() -> None:
     assert lines[("a", "items", 1, "sub", "k", "l")] == 15
 
 
-def test_state_rate_defaults_to_every_tick_and_may_be_slower() -> None:
-    config = load_config_text(MINIMAL + "[controller]\nrate_hz = 20.0\n")
-    assert config.controller.state_rate_hz is None
-    assert config.controller.state_period_s == pytest.approx(0.05)
-    slower = load_config_text(MINIMAL + "[controller]\nrate_hz = 20.0\nstate_rate_hz = 10.0\n")
-    assert slower.controller.state_period_s == pytest.approx(0.1)
+def test_state_rate_defaults_to_every_tick_up_to_10_hz_and_may_be_set() -> None:
+    ten = load_config_text(MINIMAL + "[controller]\nrate_hz = 10.0\n").controller
+    assert ten.state_every_tick and ten.state_period_s == pytest.approx(0.1)
+    five = load_config_text(MINIMAL + "[controller]\nrate_hz = 5.0\n").controller
+    assert five.state_every_tick and five.state_period_s == pytest.approx(0.2)
+    twenty = load_config_text(MINIMAL + "[controller]\nrate_hz = 20.0\n").controller
+    assert twenty.state_rate_hz is None
+    assert not twenty.state_every_tick and twenty.state_period_s == pytest.approx(0.1)
+    every = load_config_text(MINIMAL + "[controller]\nrate_hz = 20.0\nstate_rate_hz = 20.0\n")
+    assert every.controller.state_every_tick
+    assert every.controller.state_period_s == pytest.approx(0.05)
+
+
+def test_the_default_state_rate_is_checked_like_a_given_one() -> None:
+    with pytest.raises(ValueError, match=r"stale_after_s = 0\.3 s spans fewer than 4 state"):
+        load_config_text(
+            MINIMAL + "[controller]\nrate_hz = 20.0\n[runtime]\nstale_after_s = 0.3\n"
+            "lost_after_s = 1.0\n"
+        )
 
 
 @pytest.mark.parametrize(
