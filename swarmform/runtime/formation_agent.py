@@ -105,6 +105,15 @@ def _lambda_max(covariance_m2: FloatArray) -> float:
     return core_chance.lambda_max_scalar(xx, 0.5 * (xy + yx), yy)
 
 
+def _entries(covariance_m2: FloatArray | Sequence[Sequence[float]]) -> list[float]:
+    """A 2x2 covariance's entries (xx, xy, yx, yy) as floats, without building an array of
+    a message's nested tuples (the receive path runs N - 1 times a tick)."""
+    if isinstance(covariance_m2, np.ndarray):
+        return core_real.floats(covariance_m2.ravel())
+    (xx, xy), (yx, yy) = covariance_m2
+    return [float(xx), float(xy), float(yx), float(yy)]
+
+
 SMALL_QUERIES = 16
 """Up to this many start times `CommandHistory.change` answers one by one on floats (the
 history's arrays are rebuilt after every appended tick: worth it only for many queries)."""
@@ -365,8 +374,7 @@ class FormationAgent:
             return self._reject("future_time")
         if flowing and offset_s < self._nb_offset_s[j] - margin_s:
             return self._reject("future_time")
-        values = np.asarray(eta, dtype=np.float64)
-        e = values.tolist()
+        e = core_real.floats(eta)
         low, high = self.limits.scale_range
         if not (low <= e[1] <= high and low <= e[2] <= high):
             return self._reject("scale_range")
@@ -418,16 +426,18 @@ class FormationAgent:
         else:
             self._nb_error_var[j] = 0.0
             self._nb_offset_s[j] = offset_s
-        cov = np.asarray(covariance_m2, dtype=np.float64)
-        var_m2 = _lambda_max(cov)
+        cov = _entries(covariance_m2)
+        xx, xy, yx, yy = cov
+        var_m2 = core_chance.lambda_max_scalar(xx, 0.5 * (xy + yx), yy)
         if var_m2 > self._max_var_m2[j]:
             self._reject("sigma_cap")
-            cov = cov * (self._max_var_m2[j] / var_m2)
+            shrink = self._max_var_m2[j] / var_m2
+            cov = [v * shrink for v in cov]
             healthy = False
-        self._nb_eta[j] = values
+        self._nb_eta[j] = e
         self._nb_eta_rate[j] = 0.0 if eta_rate is None else eta_rate
-        self._nb_cov[j] = cov
-        self._nb_report[j, core_guard.COVARIANCE] = cov.ravel()
+        self._nb_cov[j] = (cov[0:2], cov[2:4])
+        self._nb_report[j, core_guard.COVARIANCE] = cov
         self._nb_position[j] = position_m
         self._nb_reference[j] = position_m if reference_m is None else reference_m
         self._nb_healthy[j] = healthy
