@@ -290,7 +290,10 @@ def provably_clear(
     normal points from the other party towards ``P``, so ``n^T (P - q) = ||P - q||``).
 
     Beyond :data:`SMALL_ROWS` neighbours, one vectorised bound first sets aside those that
-    cannot be near (most of a large swarm); the rest are tested one by one on floats."""
+    cannot be near (most of a large swarm); the rest are tested one by one on floats, a
+    neighbour's zone first with ``lambda_max(Sigma_i + Sigma_j)`` bounded by the trace (the
+    covariances are positive definite: the codec, the configuration and the vehicle adapters
+    refuse any other where they enter)."""
     px, py = floats(anchor_m)
     qx, qy = floats(proposed_m)
     moved = math.hypot(qx - px, qy - py)
@@ -326,9 +329,12 @@ def provably_clear(
             gap = math.hypot(px - rx, py - ry)
             if 0.5 * gap - moved < 0.5 * (r_i + r_j + eps) + unseen_motion_m(a_j, dt, v):
                 return False
+        gap = math.hypot(px - mx, py - my) - moved
+        clearance = eps if alone_j else 0.0
+        if gap - v * a_j - (r_i + r_j + clearance) > xi * math.sqrt(i_xx + i_yy + cxx + cyy):
+            continue  # clear even with lambda_max at its bound, the trace
         lam = lambda_max(i_xx + cxx, i_xy + 0.5 * (cxy + cyx), i_yy + cyy)
-        zone = required_distance_m(r_i + r_j, eps if alone_j else 0.0, xi, lam)
-        if math.hypot(px - mx, py - my) - moved < zone + v * a_j:
+        if gap < required_distance_m(r_i + r_j, clearance, xi, lam) + v * a_j:
             return False
     return True
 
