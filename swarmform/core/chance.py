@@ -17,7 +17,7 @@ Each equation is defined once, here:
 - eq. 21: :func:`required_distance_m`, also eq. 45's obstacle inflation
   ``r_i + eps_obs + xi sqrt(lambda_max(Sigma_i))`` (the same form with one radius);
 - eqs. 19-21 and 17 at a planned configuration (the step's diagnostics):
-  :func:`planned_pair_margin_and_bound`.
+  :func:`planned_pair_margin` and :func:`planned_pair_margin_and_bound`.
 
 :func:`lambda_max` and :func:`required_distance_m` take Python floats or float64 arrays
 (:mod:`swarmform.core.real`) and evaluate the *same* expression on either.
@@ -29,7 +29,6 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtri
 
 from swarmform.core.real import Real, hypot, non_negative, sqrt
 
@@ -44,11 +43,83 @@ def xi_from_p_coll(p_coll: float) -> float:
     """
     if not (0.0 < p_coll < 1.0):
         raise ValueError(f"p_coll must be in (0, 1), got {p_coll}")
-    # ndtri(1 - p) loses digits for tiny p; -ndtri(p) is exact by symmetry. (The standard
-    # library's NormalDist().inv_cdf would spare an agent scipy.special, ~20 MiB, but differs
-    # in the last bit at the default p_coll, and the multi-process hostile-member test flips
-    # on that bit: the same ξ as before, until that sensitivity is understood.)
-    return float(-ndtri(p_coll))
+    # ndtri(1 - p) loses digits for tiny p; -ndtri(p) is exact by symmetry.
+    return -_ndtri(p_coll)
+
+
+# Cephes ``ndtri`` coefficients (Moshier, Cephes Math Library 2.1, 1989), as in SciPy's xsf.
+_NDTRI_P0 = (
+    -5.99633501014107895267e1, 9.80010754185999661536e1, -5.66762857469070293439e1,
+    1.39312609387279679503e1, -1.23916583867381258016e0,
+)  # fmt: skip
+_NDTRI_Q0 = (
+    1.95448858338141759834e0, 4.67627912898881538453e0, 8.63602421390890590575e1,
+    -2.25462687854119370527e2, 2.00260212380060660359e2, -8.20372256168333339912e1,
+    1.59056225126211695515e1, -1.18331621121330003142e0,
+)  # fmt: skip
+_NDTRI_P1 = (
+    4.05544892305962419923e0, 3.15251094599893866154e1, 5.71628192246421288162e1,
+    4.40805073893200834700e1, 1.46849561928858024014e1, 2.18663306850790267539e0,
+    -1.40256079171354495875e-1, -3.50424626827848203418e-2, -8.57456785154685413611e-4,
+)  # fmt: skip
+_NDTRI_Q1 = (
+    1.57799883256466749731e1, 4.53907635128879210584e1, 4.13172038254672030440e1,
+    1.50425385692907503408e1, 2.50464946208309415979e0, -1.42182922854787788574e-1,
+    -3.80806407691578277194e-2, -9.33259480895457427372e-4,
+)  # fmt: skip
+_NDTRI_P2 = (
+    3.23774891776946035970e0, 6.91522889068984211695e0, 3.93881025292474443415e0,
+    1.33303460815807542389e0, 2.01485389549179081538e-1, 1.23716634817820021358e-2,
+    3.01581553508235416007e-4, 2.65806974686737550832e-6, 6.23974539184983293730e-9,
+)  # fmt: skip
+_NDTRI_Q2 = (
+    6.02427039364742014255e0, 3.67983563856160859403e0, 1.37702099489081330271e0,
+    2.16236993594496635890e-1, 1.34204006088543189037e-2, 3.28014464682127739104e-4,
+    2.89247864745380683936e-6, 6.79019408009981274425e-9,
+)  # fmt: skip
+_SQRT_2PI = 2.50662827463100050242e0
+_EXP_MINUS_2 = 0.13533528323661269189
+
+
+def _horner(x: float, coefficients: tuple[float, ...], leading: float | None = None) -> float:
+    """Cephes ``polevl`` (``leading`` None: highest coefficient first) and ``p1evl``
+    (``leading`` 1.0, omitted from ``coefficients``), in the same operation order."""
+    acc = coefficients[0] if leading is None else x + coefficients[0]
+    for c in coefficients[1:]:
+        acc = acc * x + c
+    return acc
+
+
+def _ndtri(y: float) -> float:
+    """``Phi^-1(y)`` for ``0 < y < 1``: a line-by-line port of Cephes ``ndtri`` as SciPy
+    ships it (``xsf/include/xsf/cephes/ndtri.h``, the code behind ``scipy.special.ndtri``).
+
+    Why a port: ``scipy.special`` costs an agent process ~26 MiB and ~0.2 s of import for
+    this one call, and the standard library's ``NormalDist().inv_cdf`` (a different
+    algorithm) differs from it in the last bit at the default ``p_coll``, which changes
+    flights. The same IEEE operations in the same order, with libm's ``log`` and the correctly
+    rounded ``sqrt``, give the same double: ``tests/unit/test_chance.py`` compares it with
+    ``scipy.special.ndtri`` bit for bit over a dense grid and the edge values. (A build of
+    SciPy that fuses multiply-adds, e.g. on some ARM compilers, could differ; that test
+    would say so on that machine.)
+    """
+    code = True
+    if y > 1.0 - _EXP_MINUS_2:
+        y = 1.0 - y
+        code = False
+    if y > _EXP_MINUS_2:
+        w = y - 0.5
+        w2 = w * w
+        return (w + w * (w2 * _horner(w2, _NDTRI_P0) / _horner(w2, _NDTRI_Q0, 1.0))) * _SQRT_2PI
+    x = math.sqrt(-2.0 * math.log(y))
+    x0 = x - math.log(x) / x
+    z = 1.0 / x
+    if x < 8.0:
+        x1 = z * _horner(z, _NDTRI_P1) / _horner(z, _NDTRI_Q1, 1.0)
+    else:
+        x1 = z * _horner(z, _NDTRI_P2) / _horner(z, _NDTRI_Q2, 1.0)
+    x = x0 - x1
+    return -x if code else x
 
 
 def symmetric_entries(xx: Real, xy: Real, yx: Real, yy: Real) -> tuple[Real, Real, Real]:
@@ -118,10 +189,37 @@ def collision_probability_upper(
     limit = np.where(gap >= 0.0, math.inf, -math.inf)
     # where |gap| / sigma would overflow (sigma 0 included), Phi is 0 or 1 anyway
     z = np.divide(gap, sig, out=limit, where=sig > 1e-300 * np.abs(gap))
-    from scipy.special import ndtr  # diagnostics only: kept off the agents' import chain
+    # scipy.special (~26 MiB) only for this bound, which no agent evaluates: an agent's
+    # telemetry reads the margin alone (StepDiagnostics.margin_m)
+    from scipy.special import ndtr
 
     p: FloatArray = ndtr(z)
     return p
+
+
+def planned_pair_margin(
+    delta_x_m: FloatArray,
+    delta_y_m: FloatArray,
+    sxx: FloatArray,
+    sxy: FloatArray,
+    syy: FloatArray,
+    required_m: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Eq. 21 margin of pairs planned ``delta = q_k - q_j`` apart, with eq. 17's inputs:
+    ``(d - required_m, d, sigma)``.
+
+    ``delta`` (world frame, like Sigma) has length ``d``; ``sigma^2 = n^T Sigma_jk n`` along
+    ``n = delta / d`` (``n = 0``, so ``sigma = 0``, where the planned positions coincide).
+    """
+    d = np.hypot(delta_x_m, delta_y_m)
+    # n = 0 where the planned positions coincide (d below 1e-300 m, 1/d would overflow)
+    inv_d = np.divide(1.0, d, out=np.zeros_like(d), where=d > 1e-300)
+    n_x = delta_x_m * inv_d
+    n_y = delta_y_m * inv_d
+    var = n_x * (sxx * n_x + 2.0 * (sxy * n_y)) + syy * (n_y * n_y)
+    sigma = np.sqrt(np.fmax(var, 0.0))
+    margin: FloatArray = d - required_m
+    return margin, d, sigma
 
 
 def planned_pair_margin_and_bound(
@@ -133,19 +231,9 @@ def planned_pair_margin_and_bound(
     collision_radius_m: FloatArray,
     required_m: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:
-    """Eq. 21 margin and eq. 17 bound of pairs planned ``delta = q_k - q_j`` apart.
-
-    ``delta`` (world frame, like Sigma) has length ``d``; the margin is
-    ``d - required_m`` and the bound uses ``sigma^2 = n^T Sigma_jk n`` along
-    ``n = delta / d``. Coincident planned positions (``d = 0``, no direction) get the
-    bound 1 (``sigma = 0``, ``d <= R``).
+    """Eq. 21 margin (:func:`planned_pair_margin`) and eq. 17 bound of pairs planned
+    ``delta = q_k - q_j`` apart. Coincident planned positions (``d = 0``, no direction) get
+    the bound 1 (``sigma = 0``, ``d <= R``).
     """
-    d = np.hypot(delta_x_m, delta_y_m)
-    # n = 0 where the planned positions coincide (d below 1e-300 m, 1/d would overflow)
-    inv_d = np.divide(1.0, d, out=np.zeros_like(d), where=d > 1e-300)
-    n_x = delta_x_m * inv_d
-    n_y = delta_y_m * inv_d
-    var = n_x * (sxx * n_x + 2.0 * (sxy * n_y)) + syy * (n_y * n_y)
-    sigma = np.sqrt(np.fmax(var, 0.0))
-    margin: FloatArray = d - required_m
+    margin, d, sigma = planned_pair_margin(delta_x_m, delta_y_m, sxx, sxy, syy, required_m)
     return margin, collision_probability_upper(d, sigma, collision_radius_m)

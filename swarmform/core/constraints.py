@@ -59,9 +59,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from swarmform.core.chance import (
+    collision_probability_upper,
     lambda_max,
     pair_covariance,
-    planned_pair_margin_and_bound,
+    planned_pair_margin,
     required_distance_m,
     symmetric_entries,
 )
@@ -273,8 +274,10 @@ class PlannedPairs(NamedTuple):
 
     ``delta_jk = R(phi) diag(dc) s`` in the world frame (Sigma is in the world frame);
     :meth:`margin_and_bound` returns each pair's planned distance minus
-    ``r_j + r_k + eps + xi sqrt(lambda_jk)`` and the eq. 17 bound. Holds its own copy of
-    the covariances so that it can be evaluated after the caller reused its arrays.
+    ``r_j + r_k + eps + xi sqrt(lambda_jk)`` and the eq. 17 bound; :meth:`margin` the first
+    with the bound's inputs, for a caller that needs no bound (an agent's telemetry). Holds
+    its own copy of the covariances so that it can be evaluated after the caller reused its
+    arrays.
     """
 
     pairs: PairSet
@@ -285,7 +288,8 @@ class PlannedPairs(NamedTuple):
     scale_x: float
     scale_y: float
 
-    def margin_and_bound(self) -> tuple[FloatArray, FloatArray]:
+    def margin(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:func:`~swarmform.core.chance.planned_pair_margin`: ``(margin, d, sigma)``."""
         p = self.pairs
         sxx, sxy, syy = pair_covariance(self.covariances_m2, p.first, p.second)
         required = required_distance_m(
@@ -294,12 +298,16 @@ class PlannedPairs(NamedTuple):
         cos_p, sin_p = math.cos(self.phi_rad), math.sin(self.phi_rad)
         dxs = p.dc_x_m * self.scale_x
         dys = p.dc_y_m * self.scale_y
-        return planned_pair_margin_and_bound(
-            cos_p * dxs - sin_p * dys,
-            sin_p * dxs + cos_p * dys,
-            sxx,
-            sxy,
-            syy,
-            p.radius_sum_m + self.clearance_m,
-            required,
+        return planned_pair_margin(
+            cos_p * dxs - sin_p * dys, sin_p * dxs + cos_p * dys, sxx, sxy, syy, required
         )
+
+    def bound(self, distance_m: FloatArray, sigma_m: FloatArray) -> FloatArray:
+        """Eq. 17 bound from :meth:`margin`'s ``d`` and ``sigma``."""
+        return collision_probability_upper(
+            distance_m, sigma_m, self.pairs.radius_sum_m + self.clearance_m
+        )
+
+    def margin_and_bound(self) -> tuple[FloatArray, FloatArray]:
+        margin, d, sigma = self.margin()
+        return margin, self.bound(d, sigma)

@@ -143,18 +143,19 @@ class StepDiagnostics:
     planned: PlannedPairs = field(repr=False, compare=False)
 
     @cached_property
-    def _margin_and_bound(self) -> tuple[FloatArray, FloatArray]:
-        return self.planned.margin_and_bound()
+    def _margin(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return self.planned.margin()
 
     @property
     def margin_m(self) -> FloatArray:
         """(P,) planned distance under eta_new - (r_j + r_k + eps + xi sqrt(lambda_jk))."""
-        return self._margin_and_bound[0]
+        return self._margin[0]
 
-    @property
+    @cached_property
     def p_coll_upper(self) -> FloatArray:
         """(P,) eq. 17 bound at the planned distance under eta_new."""
-        return self._margin_and_bound[1]
+        _, distance_m, sigma_m = self._margin
+        return self.planned.bound(distance_m, sigma_m)
 
 
 @dataclass(frozen=True)

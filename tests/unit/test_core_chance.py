@@ -33,6 +33,44 @@ def test_xi_of_paper_probability() -> None:
             xi_from_p_coll(bad)
 
 
+def _probabilities_to_compare() -> np.ndarray:
+    """(0, 1) densely: log-spaced down to the smallest subnormal, evenly spaced, random bit
+    patterns (every exponent alike), and both neighbours of each branch point of Cephes
+    ``ndtri`` (exp(-2), 1 - exp(-2), exp(-32) where z = 8, 0.5) and of the ends."""
+    rng = np.random.default_rng(12)
+    one_bits = np.float64(1.0).view(np.uint64)
+    edges = [5e-324, 2.2250738585072014e-308, 1.5e-3, 1.3498980316e-3, 0.5, 1.0 - 2.0**-53]
+    for point in (math.exp(-2.0), 1.0 - 0.13533528323661269189, 0.13533528323661269189,
+                  math.exp(-32.0), 0.5, 5e-324, 1.0):  # fmt: skip
+        below = above = point
+        for _ in range(4):
+            below, above = math.nextafter(below, 0.0), math.nextafter(above, 1.0)
+            edges += [below, above]
+    grid = np.concatenate(
+        [
+            np.logspace(-323.3, math.log10(0.5), 60_000),
+            np.linspace(0.0, 1.0, 40_001)[1:-1],
+            rng.integers(1, int(one_bits), 60_000, dtype=np.uint64).view(np.float64),
+            rng.uniform(0.0, 1.0, 20_000),
+            np.asarray(edges, dtype=np.float64),
+        ]
+    )
+    return grid[(grid > 0.0) & (grid < 1.0)]
+
+
+def test_xi_is_bit_identical_to_scipy_ndtri() -> None:
+    """The agent's own Cephes ``ndtri`` port (no scipy.special on its import chain) gives the
+    very double ``-scipy.special.ndtri(p)`` gives, for every ``p`` a config accepts and more."""
+    from scipy.special import ndtri
+
+    probabilities = _probabilities_to_compare()
+    ours = np.array([xi_from_p_coll(float(p)) for p in probabilities])
+    theirs = -ndtri(probabilities)
+    differ = ours.view(np.uint64) != theirs.view(np.uint64)
+    assert not differ.any(), (probabilities[differ][:5], ours[differ][:5], theirs[differ][:5])
+    assert probabilities.size > 150_000
+
+
 @settings(max_examples=100, deadline=None)
 @given(
     a=st.floats(0.0, 10.0), c=st.floats(0.0, 10.0), rho=st.floats(-1.0, 1.0)

@@ -7,6 +7,7 @@ each must break.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -75,3 +76,42 @@ def test_an_upward_import_breaks_a_contract(
                 path.parent.rmdir()
     assert result.returncode == 1, result.stdout[-3000:]
     assert f"{broken}" in result.stdout.split("Broken contracts")[-1], result.stdout[-3000:]
+
+
+# What an agent process must never load: its RSS is the per-drone cost on a companion
+# computer (issue 12). scipy stays a dependency of the simulator, console and tests only.
+HEAVY_FOR_AN_AGENT = ("scipy", "matplotlib", "textual", "numpy.f2py", "PIL", "rich")
+
+AGENT_RUN = """
+import json, sys
+from swarmform.apps.cli import main
+code = main(sys.argv[1:])
+print(json.dumps({"code": code, "modules": sorted(sys.modules)}))
+"""
+
+
+def test_an_agent_process_stays_lean(tmp_path: Path) -> None:
+    """A real `swarmform agent` (corridor config, sim vehicle, its own Zenoh peer session on
+    127.0.0.1) ticks for a second and a half; afterwards none of the heavy packages is in its
+    ``sys.modules``, so none is on its import chain or imported lazily by its tick."""
+    from tests.conftest import free_port
+
+    argv = ["agent", "--config", str(ROOT / "configs/scenarios/corridor.toml"), "--id", "uav1"]
+    argv += ["--autostart", "--duration", "1.5", "--insecure", "--mode", "peer"]
+    argv += ["--listen", f"tcp/127.0.0.1:{free_port()}", "--log-level", "WARNING"]
+    result = subprocess.run(
+        [sys.executable, "-c", AGENT_RUN, *argv],
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["code"] == 0, result.stderr[-3000:]
+    modules = report["modules"]
+    assert "swarmform.runtime.node" in modules and "zenoh" in modules
+    loaded = [m for m in modules if m.startswith(tuple(h + "." for h in HEAVY_FOR_AN_AGENT))]
+    loaded += [m for m in modules if m in HEAVY_FOR_AN_AGENT]
+    assert not loaded, loaded[:20]
