@@ -71,7 +71,7 @@ def probe_session_config(connect: str, timeout_s: float) -> dict[str, Any]:
     """The Zenoh settings of a probe's session: a client of `connect`, nothing else.
 
     Built here rather than by `swarmform.config.network.zenoh_config`, because importing
-    the config package (pydantic models, scipy through swarmform.core) costs ~0.45 s of CPU,
+    the config package (pydantic models, numpy through swarmform.core) costs ~0.4 s of CPU,
     and compose runs this probe for every agent every few seconds, the agents' probes in
     step: four of them took a 2-core machine's CPU for ~1 s each interval, beside the
     agents' control loops. This probe costs ~0.06 s. What the session must share with the
