@@ -165,10 +165,20 @@ def test_dask_local_cluster_gives_the_same_rows_as_threads(tmp_path: Path) -> No
         assert a["messages_delivered"] == b["messages_delivered"]
 
 
+AS_FOREGROUND_JOB = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "sys.argv[0] = 'swarmform'; runpy.run_module('swarmform.apps.cli', run_name='__main__')"
+)
+"""`swarmform` as a terminal's foreground job, whose Ctrl-C raises KeyboardInterrupt: a shell
+starts a background job (`make test &`, a CI runner's `cmd &`) with SIGINT ignored, and an
+ignored SIGINT is inherited across exec, so the CLI started from such a test run would ignore
+the test's Ctrl-C (correctly: that is what the shell asked for) and finish every run."""
+
+
 @pytest.mark.slow
 def test_ctrl_c_writes_what_finished_and_says_how_to_resume(tmp_path: Path) -> None:
     out = tmp_path / "interrupted"
-    argv = [sys.executable, "-m", "swarmform.apps.cli", "experiment", str(SMOKE)]
+    argv = [sys.executable, "-c", AS_FOREGROUND_JOB, "experiment", str(SMOKE)]
     process = subprocess.Popen(
         [*argv, "--out", str(out), "--workers", "1", "--quiet"],
         stdout=subprocess.PIPE,
