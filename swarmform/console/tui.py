@@ -23,6 +23,7 @@ from rich.text import Text
 from textual.app import App, ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import VerticalScroll
+from textual.css.query import NoMatches
 from textual.events import Key
 from textual.screen import ModalScreen
 from textual.widgets import DataTable, Static
@@ -255,10 +256,14 @@ class OperatorApp(App[int]):
         if self.stop.is_set():
             self.exit(0)
             return
+        try:
+            table = self.query_one("#agents", DataTable)
+        except NoMatches:
+            # The app is closing: its screens are pruned before its own refresh timer stops.
+            return
         t0_s = time.perf_counter()
         snap = self.status.snapshot(self._now_s())
         self.last_snapshot = snap
-        table = self.query_one("#agents", DataTable)
         existing = {str(k.value) for k in table.rows}
         for r in snap.rows:
             cells = row_cells(r, snap.operator.last_mode_seq)

@@ -226,3 +226,19 @@ def test_table_shows_landed_disarmed_altitude_and_waiting_for_takeoff() -> None:
     drive(console, body)
     row = console.status.snapshot(console.now_s).rows[0]
     assert str(row_cells(dataclasses.replace(row, mode="landed"))["mode"]) == "landed"
+
+
+def test_a_refresh_while_the_app_closes_does_nothing() -> None:
+    """The app prunes its screens before its refresh timer stops: a refresh in between finds
+    no table, and must not raise (run_test and a real console re-raise it on exit)."""
+    console = Console(load_profile(KEYBOARD))
+    console.report("active", armed=True, airborne=True)
+
+    async def body(pilot: Pilot[int]) -> None:
+        console.tick()
+        before = console.app.last_snapshot
+        await console.app.query_one("#agents", DataTable).remove()
+        console.tick()
+        assert console.app.last_snapshot is before
+
+    drive(console, body)
