@@ -331,7 +331,8 @@ def provably_clear(
                 return False
         gap = math.hypot(px - mx, py - my) - moved
         clearance = eps if alone_j else 0.0
-        if gap - v * a_j - (r_i + r_j + clearance) > xi * math.sqrt(i_xx + i_yy + cxx + cyy):
+        trace = max(i_xx + i_yy + cxx + cyy, 0.0)
+        if gap - v * a_j - (r_i + r_j + clearance) > xi * math.sqrt(trace):
             continue  # clear even with lambda_max at its bound, the trace
         lam = lambda_max(i_xx + cxx, i_xy + 0.5 * (cxy + cyx), i_yy + cyy)
         if gap < required_distance_m(r_i + r_j, clearance, xi, lam) + v * a_j:
