@@ -9,17 +9,16 @@ from typing import TypeVar
 
 import pytest
 
+from swarmform.deploy import launch
 from tests.system.sitl import ArduPilotBinary, Px4Binary, find_ardupilot, find_px4
 
 T = TypeVar("T")
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A port the kernel just handed out on 127.0.0.1 (bind to 0, read it back, release)."""
-    with socket.socket(socket.AF_INET, kind) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
+    """A free port on 127.0.0.1 below the ephemeral range (`deploy.launch.free_ports`), so
+    that no process's outgoing connection takes it before the test's listener binds it."""
+    return launch.free_port(socket.SocketKind(kind))
 
 
 @pytest.fixture

@@ -28,6 +28,7 @@ import ctypes
 import json
 import math
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -67,8 +68,51 @@ def _die_with_parent() -> None:
         pass
 
 
+LISTEN_PORTS_FROM = 20000
+"""Lowest port `free_ports` hands out; it stays below the kernel's ephemeral range."""
+
+
+def ephemeral_port_range() -> tuple[int, int]:
+    """The ports the kernel gives outgoing connections (Linux's setting, else its default)."""
+    try:
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[:2]
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def free_ports(count: int, kind: socket.SocketKind = socket.SOCK_STREAM) -> list[int]:
+    """`count` distinct ports nobody listens on right now on 127.0.0.1 (TCP by default, or
+    `SOCK_DGRAM`), drawn below the kernel's ephemeral range. Not a port the kernel hands out
+    by binding to 0: that one is ephemeral, and any process's next outgoing connection may
+    take it before our listener binds it (seen: a launched peer failing with "Address already
+    in use" while other processes on the host were connecting)."""
+    low, _ = ephemeral_port_range()
+    if low - LISTEN_PORTS_FROM < 1000:  # an unusual range: the kernel's choice, as before
+        return [_kernel_port(kind) for _ in range(count)]
+    draw = random.SystemRandom()
+    held: list[socket.socket] = []
+    try:
+        while len(held) < count:
+            sock = socket.socket(socket.AF_INET, kind)
+            try:
+                sock.bind(("127.0.0.1", draw.randrange(LISTEN_PORTS_FROM, low)))
+            except OSError:
+                sock.close()
+                continue
+            held.append(sock)
+        return [int(sock.getsockname()[1]) for sock in held]
+    finally:
+        for sock in held:
+            sock.close()
+
+
 def free_port(kind: socket.SocketKind = socket.SOCK_STREAM) -> int:
-    """A port nobody listens on right now on 127.0.0.1 (TCP by default, or `SOCK_DGRAM`)."""
+    """One of `free_ports`."""
+    return free_ports(1, kind)[0]
+
+
+def _kernel_port(kind: socket.SocketKind) -> int:
     with socket.socket(socket.AF_INET, kind) as sock:
         sock.bind(("127.0.0.1", 0))
         port: int = sock.getsockname()[1]
@@ -216,7 +260,11 @@ class LaunchNetwork:
     @classmethod
     def peer_mesh(cls, base: NetworkConfig, agent_ids: tuple[str, ...]) -> LaunchNetwork:
         """Each agent listens on its own free port and dials every other; observers dial all."""
-        own = {agent_id: f"tcp/127.0.0.1:{free_port()}" for agent_id in agent_ids}
+        ports = free_ports(len(agent_ids))
+        own = {
+            agent_id: f"tcp/127.0.0.1:{port}"
+            for agent_id, port in zip(agent_ids, ports, strict=True)
+        }
         everyone = list(own.values())
         agents = {
             agent_id: base.model_copy(

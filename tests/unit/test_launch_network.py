@@ -11,7 +11,15 @@ import pytest
 from swarmform.apps.common import add_network_arguments, network_from_args
 from swarmform.config import load_config_text
 from swarmform.config.network import NetworkConfig
-from swarmform.deploy.launch import LaunchNetwork, LaunchOptions, free_port, network_argv
+from swarmform.deploy.launch import (
+    LISTEN_PORTS_FROM,
+    LaunchNetwork,
+    LaunchOptions,
+    ephemeral_port_range,
+    free_port,
+    free_ports,
+    network_argv,
+)
 from tests.builders import swarm_toml
 
 SWARM = swarm_toml(
@@ -76,6 +84,14 @@ def test_free_ports_are_free() -> None:
     for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
         with socket.socket(socket.AF_INET, kind) as sock:
             sock.bind(("127.0.0.1", free_port(kind)))
+
+
+def test_free_ports_are_distinct_and_below_the_ephemeral_range() -> None:
+    """Outgoing connections take ephemeral ports: a listener's port must not be one."""
+    low, _ = ephemeral_port_range()
+    ports = free_ports(40)
+    assert len(set(ports)) == 40
+    assert all(LISTEN_PORTS_FROM <= p < low for p in ports)
 
 
 def test_a_process_overrides_only_what_it_is_given() -> None:
