@@ -372,14 +372,19 @@ def test_px4_feedforward_offboard_loss_and_reentry(px4_sitl: object) -> None:
     # what an agent node sees through the Vehicle protocol: set at once; the first ends with
     # the operator's resume, the second by PX4's own re-entry into OFFBOARD
     # (polled: under load the second one, which PX4 ends by itself within ~0.1–1 s, can fall
-    # between two polls; every one seen is set, then cleared)
+    # between two polls; every one seen is set, then cleared; a reason refined while set — PX4's
+    # status text arriving after the gap was noticed — is the same takeover)
     seen = [line for line in lines if line["kind"] == "takeover"]
     flags = [bool(line["reason"]) for line in seen]
-    assert flags in ([True, False], [True, False, True, False]), seen
+    changed = [line for k, line in enumerate(seen) if k == 0 or flags[k] != flags[k - 1]]
+    assert [bool(line["reason"]) for line in changed] in (
+        [True, False],
+        [True, False, True, False],
+    ), seen
     assert "COM_OF_LOSS_T" in seen[0]["reason"] or "without being asked" in seen[0]["reason"]
     assert seen[0]["t"] - record["cont"] < 0.6, seen
-    if len(seen) == 4:  # the second one, when a poll fell inside it, is set at once too
-        assert seen[2]["t"] - again["cont"] < 0.6, seen
+    if len(changed) == 4:  # the second one, when a poll fell inside it, is set at once too
+        assert changed[2]["t"] - again["cont"] < 0.6, seen
     left = next(t for t, m, _ in watch.modes if t > record["stop"] and m != "OFFBOARD")
     assert left - record["stop"] < PAUSE_S + 0.5
     (resumed,) = [e for e in events(lines, "operator") if "resumes" in e["text"]]
