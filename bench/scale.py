@@ -54,7 +54,7 @@ from common import (
     swarm_toml,
 )
 
-from swarmform.config.models import DEFAULT_STATE_RATE_HZ
+from swarmform.config.models import default_state_rate_hz
 from swarmform.deploy.launch import (
     ROUTER_READY_LINE,
     LaunchNetwork,
@@ -170,7 +170,7 @@ def agents_case(
         "net": "peer" if peer else "router",
         "n": n,
         "rate_hz": rate_hz,
-        "state_rate_hz": state_rate_hz or min(rate_hz, DEFAULT_STATE_RATE_HZ),
+        "state_rate_hz": state_rate_hz or default_state_rate_hz(rate_hz),
         "reporting": len(start),
         "missed_pct": 100.0 * missed / max(1, ticks + missed),
         "latency_p50_ms": 1e3 * median(x["p50_s"] for x in lat) if lat else float("nan"),
@@ -347,7 +347,7 @@ def main() -> int:
     cases += [(int(s), True) for s in args.peer_sizes.split(",") if s]
     for rate_hz in (float(r) for r in args.rates.split(",")):
         for n, peer in cases:
-            state_hz = args.state_rate or min(rate_hz, DEFAULT_STATE_RATE_HZ)
+            state_hz = args.state_rate or default_state_rate_hz(rate_hz)
             raw = None if args.no_raw else raw_case(n, state_hz, size, args.duration, peer)
             if raw is not None:
                 rows.append(raw)

@@ -167,6 +167,13 @@ host that carries 16 agents and one that does not (N = 16 through one router: mi
 10.9 → 5.5 %; README "Scale"), while neighbours bridge one state period with the
 feed-forward rate (the corridor still passes at 5 Hz states)."""
 
+
+def default_state_rate_hz(rate_hz: float) -> float:
+    """The state rate of a control loop at `rate_hz` that sets none: every tick up to
+    `DEFAULT_STATE_RATE_HZ`."""
+    return min(rate_hz, DEFAULT_STATE_RATE_HZ)
+
+
 MIN_STATES_PER_STALE = 4
 """`runtime.stale_after_s` must span at least this many state periods, so the loss of a few
 states in a row (a lossy link) is loss, not a neighbour gone stale (`RuntimeConfig`)."""
@@ -234,7 +241,7 @@ class ControllerConfig(_Strict):
         """`state_rate_hz`, else every tick up to `DEFAULT_STATE_RATE_HZ`."""
         if self.state_rate_hz is not None:
             return self.state_rate_hz
-        return min(self.rate_hz, DEFAULT_STATE_RATE_HZ)
+        return default_state_rate_hz(self.rate_hz)
 
     @property
     def state_period_s(self) -> float:

@@ -16,8 +16,8 @@ Each equation is defined once, here:
 - eq. 18: :func:`xi_from_p_coll`;
 - eq. 21: :func:`required_distance_m`, also eq. 45's obstacle inflation
   ``r_i + eps_obs + xi sqrt(lambda_max(Sigma_i))`` (the same form with one radius);
-- eqs. 19-21 and 17 at a planned configuration (the step's diagnostics):
-  :func:`planned_pair_margin` and :func:`planned_pair_margin_and_bound`.
+- eqs. 19-21 at a planned configuration (the step's diagnostics): :func:`planned_pair_margin`,
+  whose distance and sigma give eq. 17's bound (:func:`collision_probability_upper`).
 
 :func:`lambda_max` and :func:`required_distance_m` take Python floats or float64 arrays
 (:mod:`swarmform.core.real`) and evaluate the *same* expression on either.
@@ -98,7 +98,7 @@ def _ndtri(y: float) -> float:
     this one call, and the standard library's ``NormalDist().inv_cdf`` (a different
     algorithm) differs from it in the last bit at the default ``p_coll``, which changes
     flights. The same IEEE operations in the same order, with libm's ``log`` and the correctly
-    rounded ``sqrt``, give the same double: ``tests/unit/test_chance.py`` compares it with
+    rounded ``sqrt``, give the same double: ``tests/unit/test_core_chance.py`` compares it with
     ``scipy.special.ndtri`` bit for bit over a dense grid and the edge values. (A build of
     SciPy that fuses multiply-adds, e.g. on some ARM compilers, could differ; that test
     would say so on that machine.)
@@ -209,7 +209,8 @@ def planned_pair_margin(
     ``(d - required_m, d, sigma)``.
 
     ``delta`` (world frame, like Sigma) has length ``d``; ``sigma^2 = n^T Sigma_jk n`` along
-    ``n = delta / d`` (``n = 0``, so ``sigma = 0``, where the planned positions coincide).
+    ``n = delta / d`` (``n = 0``, so ``sigma = 0``, where the planned positions coincide:
+    eq. 17's bound is 1 there).
     """
     d = np.hypot(delta_x_m, delta_y_m)
     # n = 0 where the planned positions coincide (d below 1e-300 m, 1/d would overflow)
@@ -220,20 +221,3 @@ def planned_pair_margin(
     sigma = np.sqrt(np.fmax(var, 0.0))
     margin: FloatArray = d - required_m
     return margin, d, sigma
-
-
-def planned_pair_margin_and_bound(
-    delta_x_m: FloatArray,
-    delta_y_m: FloatArray,
-    sxx: FloatArray,
-    sxy: FloatArray,
-    syy: FloatArray,
-    collision_radius_m: FloatArray,
-    required_m: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
-    """Eq. 21 margin (:func:`planned_pair_margin`) and eq. 17 bound of pairs planned
-    ``delta = q_k - q_j`` apart. Coincident planned positions (``d = 0``, no direction) get
-    the bound 1 (``sigma = 0``, ``d <= R``).
-    """
-    margin, d, sigma = planned_pair_margin(delta_x_m, delta_y_m, sxx, sxy, syy, required_m)
-    return margin, collision_probability_upper(d, sigma, collision_radius_m)

@@ -273,11 +273,11 @@ class PlannedPairs(NamedTuple):
     """A pair set planned at new parameters ``(phi, s_x, s_y)`` (diagnostics, eqs. 17, 21).
 
     ``delta_jk = R(phi) diag(dc) s`` in the world frame (Sigma is in the world frame);
-    :meth:`margin_and_bound` returns each pair's planned distance minus
-    ``r_j + r_k + eps + xi sqrt(lambda_jk)`` and the eq. 17 bound; :meth:`margin` the first
-    with the bound's inputs, for a caller that needs no bound (an agent's telemetry). Holds
-    its own copy of the covariances so that it can be evaluated after the caller reused its
-    arrays.
+    :meth:`margin` returns each pair's planned distance minus
+    ``r_j + r_k + eps + xi sqrt(lambda_jk)`` with the distance and sigma that :meth:`bound`
+    turns into the eq. 17 bound, evaluated only by a caller that reads it (an agent's
+    telemetry does not). Holds its own copy of the covariances so that it can be evaluated
+    after the caller reused its arrays.
     """
 
     pairs: PairSet
@@ -307,7 +307,3 @@ class PlannedPairs(NamedTuple):
         return collision_probability_upper(
             distance_m, sigma_m, self.pairs.radius_sum_m + self.clearance_m
         )
-
-    def margin_and_bound(self) -> tuple[FloatArray, FloatArray]:
-        margin, d, sigma = self.margin()
-        return margin, self.bound(d, sigma)

@@ -17,7 +17,7 @@ from swarmform.core.chance import (
     lambda_max_2x2,
     lambda_max_scalar,
     pair_covariance,
-    planned_pair_margin_and_bound,
+    planned_pair_margin,
     required_distance_m,
 )
 
@@ -134,10 +134,10 @@ def test_planned_margin_and_bound_against_eigvalsh_and_the_direction_variance() 
     xi = 2.9677
     lam = np.array([np.linalg.eigvalsh(sk).max() for sk in sigma])
     required = radius + xi * np.sqrt(lam)
-    margin, bound = planned_pair_margin_and_bound(
-        delta[:, 0], delta[:, 1], sigma[:, 0, 0], sigma[:, 0, 1], sigma[:, 1, 1], radius,
-        required,
+    margin, distance, sig_planned = planned_pair_margin(
+        delta[:, 0], delta[:, 1], sigma[:, 0, 0], sigma[:, 0, 1], sigma[:, 1, 1], required
     )
+    bound = collision_probability_upper(distance, sig_planned, radius)
     d = np.hypot(delta[:, 0], delta[:, 1])
     np.testing.assert_allclose(margin, d - required, rtol=1e-13)
     n = delta[1:] / d[1:, None]
@@ -146,8 +146,9 @@ def test_planned_margin_and_bound_against_eigvalsh_and_the_direction_variance() 
                              for r, dd, s in zip(radius[1:], d[1:], sig, strict=True)])
     np.testing.assert_allclose(bound[1:], expect, rtol=1e-9, atol=1e-300)
     assert bound[0] == 1.0
-    empty = planned_pair_margin_and_bound(*(np.zeros(0),) * 7)
-    assert empty[0].shape == empty[1].shape == (0,)
+    empty = planned_pair_margin(*(np.zeros(0),) * 6)
+    assert empty[0].shape == empty[1].shape == empty[2].shape == (0,)
+    assert collision_probability_upper(empty[1], empty[2], np.zeros(0)).shape == (0,)
 
 
 def test_collision_bound_finite_and_limits() -> None:
