@@ -69,6 +69,13 @@ class MavlinkConfig(BaseModel):
     px4_stream_before_offboard_s: float = Field(
         1.2, ge=0.0, description="PX4 needs the setpoint stream for > 1 s before OFFBOARD"
     )
+    offboard_attempts: int = Field(
+        3,
+        ge=1,
+        description="OFFBOARD switches per take-off or resume: PX4 refuses one when our stream "
+        "had a gap (a stalled host); each refusal streams again for "
+        "px4_stream_before_offboard_s before the next, the last one is an error",
+    )
     telemetry_rate_hz: float = Field(
         10.0, gt=0.0, description="requested LOCAL_POSITION_NED etc. rate (SET_MESSAGE_INTERVAL)"
     )

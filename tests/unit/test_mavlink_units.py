@@ -401,3 +401,33 @@ def test_airborne_means_following_and_a_reference_after_hold_resumes(autopilot: 
     )
     if autopilot == "px4":
         assert ap.model.s.custom_mode == PX4_OFFBOARD
+
+
+def test_px4_refused_offboard_is_retried_after_streaming_again() -> None:
+    # 0.5 s of stream before the switch: PX4 (> 1 s) refuses the first one
+    ap = InProcessAutopilot("px4", px4_stream_before_offboard_s=0.5)
+    ap.fly()
+    assert ap.model.s.custom_mode == PX4_OFFBOARD and ap.model.s.armed
+    assert ap.vehicle.counters()["mode_refusals"] == 1
+    refused = [e for e in ap.vehicle.events() if e.kind == "mode_refused"]
+    assert len(refused) == 1 and "attempt 2 of 3" in refused[0].text
+    assert ap.vehicle.last_error is None
+
+
+def test_px4_refused_offboard_is_an_error_once_the_attempts_are_used() -> None:
+    ap = InProcessAutopilot("px4", px4_stream_before_offboard_s=0.5, offboard_attempts=1)
+    ap.vehicle.takeoff(5.0)
+    ap.run(10.0, until=lambda: ap.vehicle.phase == "error")
+    assert ap.vehicle.counters()["mode_refusals"] == 0
+    assert ap.vehicle.last_error is not None and "DENIED" in ap.vehicle.last_error
+    assert not ap.model.s.armed
+
+
+def test_px4_stream_gap_restarts_the_stream_before_offboard() -> None:
+    ap = InProcessAutopilot("px4")
+    ap.vehicle.takeoff(5.0)
+    ap.run(10.0, until=lambda: ap.vehicle.phase == "streaming")
+    ap.run(1.0)
+    ap.run(0.6, poll=False)  # the host stalls: a gap in the stream PX4 counts
+    ap.run(30.0, until=lambda: ap.vehicle.phase == "airborne")
+    assert ap.vehicle.counters()["mode_refusals"] == 0  # the switch waited for a new > 1 s

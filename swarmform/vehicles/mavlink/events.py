@@ -23,6 +23,7 @@ EventKind = Literal[
     "takeover",
     "reentered",
     "reenter_refused",
+    "mode_refused",
     "operator",
     "stall",
     "link_lost",

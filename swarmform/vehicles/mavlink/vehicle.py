@@ -13,6 +13,10 @@ progress is visible as `phase`:
     → airborne ⇄ holding → landing → landed;   failsafe (the autopilot took over) and
     error (see `last_error`) from anywhere
 
+* PX4 (`streaming`): OFFBOARD is requested after `px4_stream_before_offboard_s` of setpoints
+  with no gap of `PX4_STREAM_GAP_S` (a gap, e.g. a host stalled by load, restarts the count, as
+  PX4's own does); a refused switch streams again and retries, up to `offboard_attempts`
+  switches (counter `mode_refusals`, event `mode_refused`), then it is an error.
 * `takeoff(alt)` from ready/landed/error starts the sequence (queued while waiting_ready); from
   airborne/holding/failsafe it re-enters GUIDED/OFFBOARD without re-arming ("resume").
 * `airborne` means: mode is GUIDED/OFFBOARD, armed, and the altitude is within
@@ -117,6 +121,8 @@ PHASES: tuple[str, ...] = (
     "landed",
     "error",
 )
+PX4_STREAM_GAP_S = 0.5
+"""A gap this long breaks the > 2 Hz setpoint stream PX4 wants before OFFBOARD."""
 SEQUENCE_PHASES = frozenset({"streaming", "setting_mode", "arming", "taking_off"})
 CONTROLLED_PHASES = frozenset({"taking_off", "airborne", "holding", "landing"})
 """Phases in which the adapter decides the mode: a change it did not ask for is a takeover."""
@@ -213,6 +219,7 @@ class MavlinkVehicle:
             "mode_changes": 0,
             "takeovers": 0,
             "reentries": 0,
+            "mode_refusals": 0,
             "stalls": 0,
             "io_errors": 0,
         }
@@ -255,6 +262,7 @@ class MavlinkVehicle:
         self._target_alt_m = float(ctx.altitude_m)
         self._stream_target: tuple[float, float, float] | None = None  # take-off target, NED
         self._stream_since_s: float | None = None
+        self._mode_attempts = 0  # OFFBOARD switches of this take-off / resume (PX4)
         self._reference: Reference | None = None  # what the stream sends once airborne
         self._next_stream_s = 0.0
         self._last_setpoint_tx_s: float | None = None
@@ -916,12 +924,16 @@ class MavlinkVehicle:
         self._reference = None
         # PX4 re-enters OFFBOARD by itself once setpoints stream again: that is requested now
         self._requested_mode = flavour.guided_mode
+        self._mode_attempts = 0
         if flavour.stream_before_mode and not flavour.is_guided(self._tel.custom_mode):
-            self._stream_since_s = now_s
-            self._next_stream_s = now_s
-            self._set_phase("streaming", now_s)
+            self._start_streaming(now_s)
         else:
             self._submit_mode(now_s)
+
+    def _start_streaming(self, now_s: float) -> None:
+        self._stream_since_s = now_s
+        self._next_stream_s = now_s
+        self._set_phase("streaming", now_s)
 
     def _submit_mode(self, now_s: float) -> None:
         assert self._flavour is not None
@@ -929,7 +941,31 @@ class MavlinkVehicle:
             "set_mode", mavlink2.MAV_CMD_DO_SET_MODE, self._flavour.guided_params(), now_s
         )
         self._requested_mode = self._flavour.guided_mode
+        self._mode_attempts += 1
         self._set_phase("setting_mode", now_s)
+
+    def _retry_mode(self, outcome: CommandOutcome, now_s: float) -> bool:
+        """A refused OFFBOARD switch while PX4 needs our stream first: PX4 refuses it when the
+        stream had a gap (a host stalled by load is enough), so stream again and retry, up to
+        `offboard_attempts` switches; False once they are used up (then it is an error)."""
+        flavour = self._flavour
+        if (
+            flavour is None
+            or outcome.name != "set_mode"
+            or self.phase != "setting_mode"
+            or not flavour.stream_before_mode
+            or self._mode_attempts >= self._cfg.offboard_attempts
+        ):
+            return False
+        self._counters["mode_refusals"] += 1
+        text = (
+            f"{outcome.error}; streaming setpoints again before attempt "
+            f"{self._mode_attempts + 1} of {self._cfg.offboard_attempts}"
+        )
+        self._event("mode_refused", text, now_s, self._mode_name(flavour.guided_mode))
+        self._warn(text, now_s)
+        self._start_streaming(now_s)
+        return True
 
     def _on_outcome(self, outcome: CommandOutcome, now_s: float) -> None:
         if outcome.name == "reenter":
@@ -939,7 +975,8 @@ class MavlinkVehicle:
             return
         if not outcome.accepted:
             assert outcome.error is not None
-            self._fail(str(outcome.error), now_s)
+            if not self._retry_mode(outcome, now_s):
+                self._fail(str(outcome.error), now_s)
             return
         flavour = self._flavour
         if flavour is None:
@@ -978,7 +1015,10 @@ class MavlinkVehicle:
                 self._begin_sequence(now_s)
         elif phase == "streaming":
             assert self._stream_since_s is not None
-            if now_s - self._stream_since_s >= self._cfg.px4_stream_before_offboard_s:
+            last_s = self._last_setpoint_tx_s
+            if last_s is None or now_s - last_s >= PX4_STREAM_GAP_S:
+                self._stream_since_s = now_s  # a stalled stream: PX4 counts from its resumption
+            elif now_s - self._stream_since_s >= self._cfg.px4_stream_before_offboard_s:
                 self._submit_mode(now_s)
         elif phase == "taking_off":
             altitude_m = -self._local_ned[2] if self._local_ned is not None else 0.0
@@ -1160,6 +1200,11 @@ class MavlinkVehicle:
             0.0,
         )
         self._counters["sent_setpoints"] += 1
+        previous_s = self._last_setpoint_tx_s
+        if self.phase == "streaming" and (
+            previous_s is None or now_s - previous_s >= PX4_STREAM_GAP_S
+        ):
+            self._stream_since_s = now_s  # PX4 counts its > 2 Hz stream from after the gap
         self._last_setpoint_tx_s = now_s
         self._next_stream_s = now_s + 1.0 / self._cfg.setpoint_stream_rate_hz
         if time_boot_ms not in self._sent_ms:
