@@ -16,7 +16,8 @@ Two interchangeable backends with the same result type:
 
 Infeasible constraint sets are never handled silently: ``infeasible=True`` is reported and
 the scale returned is the *least violating* one: first the smallest achievable maximum
-violation ``tau* = min_s max_k (beta_k - n_k^T s)`` (a 3-variable LP, scipy HiGHS), then
+violation ``tau* = min_s max_k (beta_k - n_k^T s)`` (a 3-variable LP, PIQP: no
+scipy in an agent process, whose first infeasible tick would otherwise import it), then
 the point closest to ``s_target`` that violates no row by more than ``tau*`` and satisfies
 every row that does not bind the min-max optimum (an exact projection onto the set where
 only the rows with a non-zero LP dual are relaxed by ``tau*``; if that is empty, all rows
@@ -44,6 +45,8 @@ DEPENDENT_TOL = 1e-20
 # Multiplier ratio tests ignore r_j below this.
 RATIO_TOL = 1e-14
 ACTIVE_TOL_REL = 1e-9
+# An LP dual above this marks a row binding the min-max optimum (the duals sum to 1).
+BINDING_DUAL = 1e-9
 # Up to this many rows the slack evaluation runs on Python floats (numpy call overhead).
 SMALL_M = 16
 
@@ -218,7 +221,7 @@ def _least_violating(
     target_x: float, target_y: float, normals: FloatArray, beta: FloatArray
 ) -> tuple[float, float]:
     """Least-violating scale for an infeasible set (see module docstring)."""
-    from scipy.optimize import linprog
+    import piqp
 
     usable = (normals[:, 0] != 0.0) | (normals[:, 1] != 0.0)
     if not np.any(usable):
@@ -226,29 +229,35 @@ def _least_violating(
     un, ub = normals[usable], beta[usable]
     # variables (s_x, s_y, tau): minimise tau s.t. -n^T s - tau <= -beta, tau >= 0
     m = ub.shape[0]
-    a_ub = np.column_stack([-un, -np.ones(m)])
-    res = linprog(
+    solver = piqp.DenseSolver()
+    solver.settings.verbose = False
+    solver.settings.eps_abs = 1e-12
+    solver.settings.eps_rel = 1e-14
+    solver.settings.max_iter = 500
+    solver.setup(
+        P=np.asfortranarray(np.zeros((3, 3))),
         c=np.array([0.0, 0.0, 1.0]),
-        A_ub=a_ub,
-        b_ub=-ub,
-        bounds=[(None, None), (None, None), (0.0, None)],
-        method="highs",
+        G=np.asfortranarray(np.column_stack([-un, -np.ones(m)])),
+        h_u=np.ascontiguousarray(-ub),
+        x_l=np.array([-np.inf, -np.inf, 0.0]),
     )
-    if res.status != 0 or res.x is None or not np.all(np.isfinite(res.x)):
+    if solver.solve() != piqp.PIQP_SOLVED:
         return target_x, target_y
-    tau = float(res.x[2])
+    lp = np.asarray(solver.result.x, dtype=np.float64)
+    if not np.all(np.isfinite(lp)):
+        return target_x, target_y
+    tau = float(lp[2])
     margin = _tolerance(target_x, target_y, ub)
-    # Relax only the rows that bind the min-max optimum (non-zero LP duals) so that rows
-    # which can be satisfied stay satisfied; if that is still empty (degenerate duals),
-    # relax every row by tau.
-    duals = np.asarray(res.ineqlin.marginals, dtype=np.float64)
-    binding = duals < -1e-12
+    # Relax only the rows that bind the min-max optimum (non-zero LP duals; they sum to 1)
+    # so that rows which can be satisfied stay satisfied; if that is still empty (degenerate
+    # duals), relax every row by tau.
+    binding = np.asarray(solver.result.z_u, dtype=np.float64) > BINDING_DUAL
     for relax_rows in (binding, np.ones(m, dtype=bool)):
         relaxed = np.where(relax_rows, ub - tau - margin, ub)
         x, y, _, status, *_ = _gi_solve(target_x, target_y, un, relaxed, 64 + 4 * m)
         if status == "optimal" and math.isfinite(x) and math.isfinite(y):
             return x, y
-    return float(res.x[0]), float(res.x[1])
+    return float(lp[0]), float(lp[1])
 
 
 def _finish(

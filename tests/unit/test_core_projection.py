@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -121,3 +124,49 @@ def test_random_infeasible_sets_are_reported(seed: int, m: int) -> None:
         res = proj(rng.normal(size=2), A, b)
         assert res.infeasible
         assert np.all(np.isfinite(res.scale))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(2, 30))
+def test_least_violating_scale_attains_the_lp_optimum(seed: int, m: int) -> None:
+    """The fallback's largest violation is the min-max optimum tau* (an independent HiGHS
+    solve of the same LP)."""
+    from scipy.optimize import linprog
+
+    rng = np.random.default_rng(seed)
+    ang = np.sort(rng.uniform(0, 2 * np.pi, size=m))
+    ang = np.concatenate([ang, ang[:1] + np.pi, ang[:1] + 2 * np.pi / 3, ang[:1] - 2 * np.pi / 3])
+    A = np.column_stack([np.cos(ang), np.sin(ang)])
+    b = np.asarray(rng.uniform(0.5, 3.0, size=A.shape[0]), dtype=np.float64)
+    k = A.shape[0]
+    lp = linprog(
+        c=[0.0, 0.0, 1.0],
+        A_ub=np.column_stack([-A, -np.ones(k)]),
+        b_ub=-b,
+        bounds=[(None, None), (None, None), (0.0, None)],
+        method="highs",
+    )
+    assert lp.status == 0
+    tau = float(lp.x[2])
+    for proj in (project_exact, project_piqp):
+        res = proj(rng.normal(size=2), A, b)
+        violation = b - A @ res.scale
+        assert res.infeasible
+        assert tau - 1e-9 <= float(np.max(violation)) <= tau + 1e-8 * (1.0 + tau)
+
+
+def test_the_infeasible_fallback_imports_no_scipy() -> None:
+    """An agent process must not stall on scipy's import (and grow by ~50 MiB) at its first
+    infeasible projection, the moment the swarm is closest to a collision."""
+    code = (
+        "import sys, numpy as np\n"
+        "from swarmform.core.projection import project_exact\n"
+        "r = project_exact(np.array([0.7, 0.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]),"
+        " np.array([1.0, 1.0]))\n"
+        "assert r.infeasible, r\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert out.stdout.strip() == "[]"
