@@ -179,6 +179,8 @@ class Bus:
         """Rejected payloads by reason (codec.RejectReason values)."""
         self.callback_errors = RejectionCounter()
         """Exceptions raised by delivered callbacks, by key kind."""
+        self.own_samples = 0
+        """Samples on this node's own agent keys that reached the callbacks (dropped)."""
         self._log = logger if logger is not None else logging.getLogger(__name__)
         self._hook = link_emulation
         self._clock = clock
@@ -347,7 +349,12 @@ class Bus:
                 except Exception:  # must never escape into Zenoh
                     self._callback_failed(kind.value)
 
-            self._subscribers.append(self._session.declare_subscriber(key_expr, on_sample))
+            # An agent key's publications of this session are our own: Zenoh does not hand
+            # them to Python at all (1 of N state samples, each a GIL-taking callback).
+            origin = zenoh.Locality.REMOTE if kind in keys.AGENT_KINDS else zenoh.Locality.ANY
+            self._subscribers.append(
+                self._session.declare_subscriber(key_expr, on_sample, allowed_origin=origin)
+            )
 
     def _declare_subscriber(self, key_expr: str, on_sample: Callable[[zenoh.Sample], None]) -> None:
         with self._lock:
@@ -376,7 +383,8 @@ class Bus:
                 return
             src = parsed.agent_id
         if src == self.node_id:
-            return  # our own publication, looped back by Zenoh
+            self.own_samples += 1  # another session under our id (ours are not delivered)
+            return
         payload = sample.payload.to_bytes()
         if self._hook is not None and self._clock is not None:
             link_src = src if src is not None else OPERATOR_LINK_SRC

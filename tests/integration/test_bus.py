@@ -211,6 +211,7 @@ def test_two_peers_exchange_agent_state(buses: Callable[..., Bus]) -> None:
     got = at_b.items()[0]
     assert got == state("a1", got.seq)  # every field survived, exactly
     assert all(m.sender_id == "a1" for m in at_b.items())  # own samples are not looped back
+    assert a.own_samples == 0 and b.own_samples == 0  # … not even into the callbacks
     assert all(m.sender_id == "b1" and m.eta[3] == -7.0 for m in at_a.items())
     assert a.rejections.total() == 0 and b.rejections.total() == 0
     with pytest.raises(ValueError, match="sender_id"):
