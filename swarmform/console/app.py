@@ -33,7 +33,7 @@ from swarmform.console.script import (
     load_script,
     steps_from_config,
 )
-from swarmform.console.session import OperatorSession, run_loop
+from swarmform.console.session import OperatorSession, run_loop, settle_loop
 from swarmform.console.status import SwarmStatus
 from swarmform.runtime.clock import WallClock
 
@@ -279,6 +279,7 @@ def run_console(
         try:
             if headless:
                 run_loop(session, clock, stop, end_s)
+                settle_loop(session, clock, stop)  # a last command is acknowledged first
             else:
                 _run_tui(session, status, clock, stop, end_s, settings, console, title)
         finally:
@@ -307,6 +308,7 @@ def _run_tui(
     def loop_then_stop() -> None:
         try:
             run_loop(session, clock, stop, end_s)
+            settle_loop(session, clock, stop)
         finally:
             stop.set()  # --duration elapsed: the TUI's refresh timer sees it and exits
 

@@ -155,6 +155,14 @@ class ModeSender:
         self._outstanding = keep
         return out
 
+    def retrying(self, live_agents: list[str], now_s: float) -> bool:
+        """Some live agent has not acknowledged a command the console still retries."""
+        return any(
+            self.missing_acks(o.msg.seq, live_agents)
+            and now_s - o.first_sent_s <= self._cfg.mode_give_up_s
+            for o in self._outstanding
+        )
+
     def warnings(self, live_agents: list[str], now_s: float) -> list[str]:
         """One line per command some live agent has not acknowledged after its first retry
         (`mode_retry_s`); after `mode_give_up_s` the line says the console stopped retrying."""

@@ -229,6 +229,20 @@ class OperatorSession:
             warnings,
         )
 
+    def settle(self, now_s: float) -> bool:
+        """One cycle after the session's end (`--duration`): the stick released (zero rate,
+        deadman off) and the unacknowledged mode commands retried, so a script's last
+        command (a `land`) is not lost with the console; True while one is still retried
+        (at most `mode_give_up_s` after it was issued)."""
+        self.last_rate, self.last_deadman = np.zeros(5), False
+        self._send(self.rates.make(np.zeros(5), False, now_s))
+        for agent_id, seqs in self.status.acked_seqs().items():
+            self.modes.on_ack(agent_id, seqs)
+        live = self.status.live_agents()
+        for msg in self.modes.retries_due(now_s, live):
+            self._send(msg)
+        return self.modes.retrying(live, now_s)
+
     def close(self, now_s: float) -> None:
         """Tell the swarm the stick is released (zero rate, deadman off) before going away,
         so agents stop now instead of after hold_after_s."""
@@ -251,3 +265,17 @@ def run_loop(
     """
     duration_s = None if end_s is None else end_s - clock.now_s()
     run_periodic(clock, 1.0 / session.config.rate_hz, session.tick, stop, duration_s)
+
+
+def settle_loop(session: OperatorSession, clock: Clock, stop: threading.Event) -> None:
+    """After the session's end: `OperatorSession.settle` at config.rate_hz until every live
+    agent acknowledged the outstanding mode commands, the console gave up on them
+    (`mode_give_up_s`) or `stop` is set."""
+    done = threading.Event()
+
+    def tick(now_s: float) -> None:
+        if stop.is_set() or not session.settle(now_s):
+            done.set()
+
+    config = session.config
+    run_periodic(clock, 1.0 / config.rate_hz, tick, done, config.mode_give_up_s)

@@ -3,6 +3,7 @@ and the OperatorSession driving the wire from a script and from a real joystick 
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import threading
@@ -22,10 +23,11 @@ from swarmform.console.script import (
     parse_csv_script,
     parse_toml_script,
 )
-from swarmform.console.session import OperatorSession, run_loop
+from swarmform.console.session import OperatorSession, run_loop, settle_loop
 from swarmform.console.status import SwarmStatus
 from swarmform.runtime.clock import ManualClock
 from swarmform.transport.messages import Message, ModeCommand, RateCommand
+from tests.builders import telemetry
 
 REPO = Path(__file__).resolve().parents[2]
 TOML = """
@@ -195,3 +197,49 @@ def test_session_joystick_fifo_loss_gives_zero_rate_and_warning(tmp_path: Path) 
     assert isinstance(last, RateCommand) and last.eta_rate == (0.0,) * 5
     assert not any("writer closed" in w for w in s.status.snapshot(1.2).warnings)
     dev.close()
+
+
+LAND_LAST = """
+[[step]]
+at_s = 1.9
+command = "land"
+"""
+
+
+@pytest.mark.parametrize("acks_at_s", [None, 4.2, 7.0])
+def test_a_last_command_is_retried_after_the_duration_until_acknowledged(
+    acks_at_s: float | None,
+) -> None:
+    """`--duration` ends 0.1 s after a scripted land: the console keeps retrying it (zero
+    rate, deadman off) until the live agent acknowledges it, at most `mode_give_up_s`."""
+    clock = ManualClock(0.0)
+    sent: list[Message] = []
+    s = _session(sent, script=ScriptPlayer(parse_toml_script(LAND_LAST), 0.0))
+    s.status.on_liveliness("a1", True, 0.0)
+    stop = threading.Event()
+    run_loop(s, clock, stop, end_s=2.0)
+    (land,) = {m.seq: m for m in sent if isinstance(m, ModeCommand)}.values()
+    ack_s = math.inf if acks_at_s is None else acks_at_s
+    acked = telemetry("a1", seq=2, mode_seqs_acked=(land.seq,))
+    after: list[Message] = []
+
+    def settle(now_s: float) -> bool:
+        if now_s >= ack_s:
+            s.status.on_telemetry(acked, now_s)
+        before = len(sent)
+        busy = OperatorSession.settle(s, now_s)
+        after.extend(sent[before:])
+        return busy
+
+    s.settle = settle  # type: ignore[method-assign]
+    settle_loop(s, clock, stop)
+    retries = [m for m in after if isinstance(m, ModeCommand)]
+    assert retries and all(m.seq == land.seq for m in retries)
+    rates = [m for m in after if isinstance(m, RateCommand)]
+    assert rates and all(not m.deadman and not any(m.eta_rate) for m in rates)
+    give_up_s = s.config.mode_give_up_s  # 10 s after the land was issued at 1.9 s
+    ended_s = clock.now_s()
+    if acks_at_s is None or acks_at_s > 1.9 + give_up_s:
+        assert ended_s == pytest.approx(2.0 + give_up_s, abs=0.06)
+    else:
+        assert acks_at_s <= ended_s <= acks_at_s + 0.06
