@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from swarmform.config import load_config_text
 from swarmform.runtime.formation_agent import FormationAgent
@@ -264,3 +268,68 @@ def test_command_history_answers_one_time_as_it_answers_many() -> None:
     assert many.shape == (starts.shape[0], 5)
     assert np.array_equal(many, one_by_one)
     assert np.array_equal(history.change(starts[:3], 3.95), one_by_one[:3])
+
+
+_WILD = st.floats(-1e6, 1e6, allow_nan=False)
+_MESSAGE = st.fixed_dictionaries(
+    {
+        "sender": st.sampled_from(("b", "c", "d", "z")),
+        "eta": st.one_of(
+            st.tuples(  # near the formation: what passes the range checks
+                st.floats(-4.0, 4.0), st.floats(5.0, 15.0), st.floats(5.0, 15.0),
+                st.floats(-20.0, 20.0), st.floats(-20.0, 20.0),
+            ),
+            st.tuples(_WILD, _WILD, _WILD, _WILD, _WILD),
+        ),
+        "variances": st.tuples(st.floats(1e-9, 1e12), st.floats(1e-9, 1e12)),
+        "correlation": st.floats(-0.999, 0.999),
+        "position": st.tuples(_WILD, _WILD),
+        "reference": st.one_of(st.none(), st.tuples(_WILD, _WILD)),
+        "eta_rate": st.one_of(st.none(), st.tuples(_WILD, _WILD, _WILD, _WILD, _WILD)),
+        "healthy": st.booleans(),
+        "seq": st.integers(0, 2**40),
+        "sent_offset_s": st.one_of(st.just(0.0), st.floats(-30.0, 30.0)),
+    }
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    ticks=st.lists(st.lists(_MESSAGE, max_size=6), min_size=1, max_size=25),
+    command=st.tuples(
+        st.floats(-0.5, 0.5), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
+        st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
+    ),
+)
+def test_whatever_the_neighbours_send_the_reference_moves_at_most_v_max_dt(
+    ticks: list[list[dict[str, Any]]], command: tuple[float, ...]
+) -> None:
+    """Issue 9's promise where the data enter: any stream the codec lets through (finite
+    numbers, positive-definite Σ, any seq and clock) from members and a non-member, and the
+    agent's tick never raises, keeps η and its reference finite, and moves the reference at
+    most v_max·Δt per tick (eq. 39–40's true speed limit)."""
+    agent = _agent()
+    dt_s = agent.params.dt_s
+    step_max_m = agent.params.v_max_m_s * dt_s * (1.0 + 1e-9) + 1e-12
+    previous = agent.reference()
+    for k, messages in enumerate(ticks):
+        now_s = (k + 1) * dt_s
+        for m in messages:
+            vx, vy = m["variances"]
+            cxy = m["correlation"] * float(np.sqrt(vx * vy))
+            agent.on_neighbour_state(
+                m["sender"],
+                np.array(m["eta"]),
+                np.array([[vx, cxy], [cxy, vy]]),
+                np.array(m["position"]),
+                m["healthy"],
+                m["seq"],
+                received_at_s=now_s - 0.5 * dt_s,
+                sent_at_s=now_s - 0.5 * dt_s + m["sent_offset_s"],
+                eta_rate=None if m["eta_rate"] is None else np.array(m["eta_rate"]),
+                reference_m=None if m["reference"] is None else np.array(m["reference"]),
+            )
+        out = agent.tick(now_s, SIGMA2, np.array(command), active=True)
+        assert np.all(np.isfinite(out.eta)) and np.all(np.isfinite(out.reference_m))
+        assert float(np.hypot(*(out.reference_m - previous))) <= step_max_m, (k, out)
+        previous = out.reference_m
