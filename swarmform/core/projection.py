@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -217,6 +217,18 @@ def _gi_solve(
     return x, y, act, status, iterations, slack, tol
 
 
+def _piqp_solver() -> Any:
+    """A PIQP dense solver with the tight tolerances both PIQP uses here need."""
+    import piqp
+
+    solver = piqp.DenseSolver()
+    solver.settings.verbose = False
+    solver.settings.eps_abs = 1e-12
+    solver.settings.eps_rel = 1e-14
+    solver.settings.max_iter = 500
+    return solver
+
+
 def _least_violating(
     target_x: float, target_y: float, normals: FloatArray, beta: FloatArray
 ) -> tuple[float, float]:
@@ -229,11 +241,7 @@ def _least_violating(
     un, ub = normals[usable], beta[usable]
     # variables (s_x, s_y, tau): minimise tau s.t. -n^T s - tau <= -beta, tau >= 0
     m = ub.shape[0]
-    solver = piqp.DenseSolver()
-    solver.settings.verbose = False
-    solver.settings.eps_abs = 1e-12
-    solver.settings.eps_rel = 1e-14
-    solver.settings.max_iter = 500
+    solver = _piqp_solver()
     solver.setup(
         P=np.asfortranarray(np.zeros((3, 3))),
         c=np.array([0.0, 0.0, 1.0]),
@@ -392,11 +400,7 @@ def project_piqp_rows(
     if m == 0 or bool(np.min(np.dot(normals, (target_x, target_y)) - beta) >= -tol):
         return _finish(target_x, target_y, normals, beta, target_x, target_y,
                        np.zeros(m), 0, tol, False)
-    solver = piqp.DenseSolver()
-    solver.settings.verbose = False
-    solver.settings.eps_abs = 1e-12
-    solver.settings.eps_rel = 1e-14
-    solver.settings.max_iter = 500
+    solver = _piqp_solver()
     solver.setup(
         P=np.asfortranarray(np.eye(2)),
         c=np.array([-target_x, -target_y]),
