@@ -15,6 +15,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 DEFAULT_SHAPES: tuple[str, ...] = ("grid", "line", "circle", "triangle")
 
 
+MAX_SHAPE_LEAD_S = 30.0
+"""Upper bound of `shape_lead_s`: an agent refuses a command to take effect later than this
+after it was sent (`runtime.commands`), since no console can have issued it."""
+
+
 class OperatorConfig(BaseModel):
     """How the operator commands the swarm and how agents react when it goes quiet."""
 
@@ -35,7 +40,7 @@ class OperatorConfig(BaseModel):
     """Cycle order for next_shape / previous_shape."""
     initial_shape: str | None = None
     """Shape the swarm starts in; None means the first of `shapes`."""
-    shape_lead_s: float = Field(default=1.0, ge=0.0, le=30.0)
+    shape_lead_s: float = Field(default=1.0, ge=0.0, le=MAX_SHAPE_LEAD_S)
     """How far in the future (operator clock) a shape change takes effect, so every agent
     has received the reliable ModeCommand before the switch instant."""
     mode_retry_s: float = Field(default=1.0, gt=0.0)

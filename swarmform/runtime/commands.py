@@ -28,6 +28,9 @@ item 6: a command with seq 1e14 turned every later real command into a "duplicat
   clock differences between hosts) cannot come from a console and is refused, counted in
   `refused["operator_future_seq"]` (estop excepted: stopping is never refused, but it does not
   move the counter either);
+- a command to take effect more than `MAX_SHAPE_LEAD_S` after its own send time is refused,
+  counted in `refused["operator_far_effective_time"]`: no console issues one, and accepted it
+  would wait, acknowledged, forever (or until it overrides a later shape);
 - an agent acknowledges exactly the seqs it accepted (`acked_seqs`, the newest
   `MAX_ACKED_SEQS`), not "the highest seen", so a console never takes a refused or superseded
   command for an acknowledged one; a retry of an accepted seq is a duplicate (acknowledged
@@ -48,7 +51,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from swarmform.config.operator import OperatorConfig
+from swarmform.config.operator import MAX_SHAPE_LEAD_S, OperatorConfig
 from swarmform.transport.messages import MAX_ACKED_SEQS, ModeCommand, RateCommand
 
 FloatArray = NDArray[np.float64]
@@ -156,6 +159,9 @@ class CommandState:
         beyond = self._beyond_clock(msg.seq)
         if beyond and not estop:
             return self._refuse("operator_future_seq")
+        effective_s = msg.effective_time_s
+        if effective_s is not None and effective_s - msg.sent_time_s > MAX_SHAPE_LEAD_S:
+            return self._refuse("operator_far_effective_time")
         silent = (
             self._last_contact_s is None or now_s - self._last_contact_s > self._cfg.hold_after_s
         )

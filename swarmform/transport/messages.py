@@ -211,7 +211,8 @@ class Telemetry(_Header):
     acknowledged only when its own seq is there, never because a higher one was seen).
     ``links`` maps src_id -> NETEM counters (sent, delivered, dropped, ... as numbers).
     ``rejected`` counts payloads the transport refused by reason, and operator messages the
-    agent refused (``operator_future_seq``, ``operator_out_of_order``);
+    agent refused (``operator_future_seq``, ``operator_out_of_order``,
+    ``operator_far_effective_time``);
     ``neighbour_rejected`` counts neighbour states the planner refused, by reason
     (``runtime.formation_agent.REJECT_REASONS``); ``faults`` the ticks that raised (each held
     the vehicle).

@@ -179,3 +179,16 @@ def test_highest_seq_in_force_wins_regardless_of_arrival() -> None:
     assert st.pending_shape(1.5) == ("triangle", 2.0)
     assert st.shape(2.0) == "triangle"
     assert st.pending_shape(2.0) is None
+
+
+def test_a_command_to_take_effect_beyond_the_longest_lead_is_refused_and_counted() -> None:
+    """No console stamps an effective time more than MAX_SHAPE_LEAD_S after sending: such a
+    command would wait, acknowledged, for ever (or until it overrode a later shape)."""
+    st = state()
+    st.on_rate(rate(0, 0.0), 0.0)
+    assert not st.on_mode(mode(1, 0.1, "shape", "circle", effective_s=0.1 + 30.001), 0.1)
+    assert st.refused == {"operator_far_effective_time": 1}
+    assert 1 not in st.acked_seqs and st.pending_shape(0.2) is None
+    assert st.on_mode(mode(2, 0.2, "shape", "line", effective_s=0.2 + 30.0), 0.2)
+    assert st.on_mode(mode(3, 12.0, "shape", "circle", effective_s=1.1), 12.0)  # a late retry
+    assert st.late_commands == 1
