@@ -30,7 +30,7 @@ item 6: a command with seq 1e14 turned every later real command into a "duplicat
   move the counter either);
 - a command to take effect more than `MAX_SHAPE_LEAD_S` after its own send time is refused,
   counted in `refused["operator_far_effective_time"]`: no console issues one, and accepted it
-  would wait, acknowledged, forever (or until it overrides a later shape);
+  would be acknowledged and then wait, for hours or for ever, to switch the shape;
 - an agent acknowledges exactly the seqs it accepted (`acked_seqs`, the newest
   `MAX_ACKED_SEQS`), not "the highest seen", so a console never takes a refused or superseded
   command for an acknowledged one; a retry of an accepted seq is a duplicate (acknowledged

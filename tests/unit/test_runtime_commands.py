@@ -183,7 +183,7 @@ def test_highest_seq_in_force_wins_regardless_of_arrival() -> None:
 
 def test_a_command_to_take_effect_beyond_the_longest_lead_is_refused_and_counted() -> None:
     """No console stamps an effective time more than MAX_SHAPE_LEAD_S after sending: such a
-    command would wait, acknowledged, for ever (or until it overrode a later shape)."""
+    command would be acknowledged and then wait, for hours or for ever, to switch the shape."""
     st = state()
     st.on_rate(rate(0, 0.0), 0.0)
     assert not st.on_mode(mode(1, 0.1, "shape", "circle", effective_s=0.1 + 30.001), 0.1)
