@@ -56,6 +56,8 @@ from swarmform.transport.messages import MAX_ACKED_SEQS, ModeCommand, RateComman
 
 FloatArray = NDArray[np.float64]
 Failsafe = Literal["none", "hold", "land"]
+MAX_LEAD_CHECK_S = MAX_SHAPE_LEAD_S + 1e-6
+"""The longest lead plus the rounding of ``(t + lead) - t`` on a clock of days (~1e-10 s)."""
 OFFSET_WINDOW_S = 10.0
 """How much history the clock-offset minimum uses: long enough to contain a
 minimum-delay sample at 20 Hz, short enough to follow clock drift (≈1e-5)."""
@@ -160,7 +162,7 @@ class CommandState:
         if beyond and not estop:
             return self._refuse("operator_future_seq")
         effective_s = msg.effective_time_s
-        if effective_s is not None and effective_s - msg.sent_time_s > MAX_SHAPE_LEAD_S:
+        if effective_s is not None and effective_s - msg.sent_time_s > MAX_LEAD_CHECK_S:
             return self._refuse("operator_far_effective_time")
         silent = (
             self._last_contact_s is None or now_s - self._last_contact_s > self._cfg.hold_after_s

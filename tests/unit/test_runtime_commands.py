@@ -192,3 +192,6 @@ def test_a_command_to_take_effect_beyond_the_longest_lead_is_refused_and_counted
     assert st.on_mode(mode(2, 0.2, "shape", "line", effective_s=0.2 + 30.0), 0.2)
     assert st.on_mode(mode(3, 12.0, "shape", "circle", effective_s=1.1), 12.0)  # a late retry
     assert st.late_commands == 1
+    sent_s = 2024.8162736485217  # a clock time where (t + 30) - t rounds above 30
+    assert (sent_s + 30.0) - sent_s > 30.0
+    assert st.on_mode(mode(4, sent_s, "shape", "grid", effective_s=sent_s + 30.0), 12.0)
