@@ -207,6 +207,14 @@ class PlannerSafety:
         step_formation, step_inp, tau_new = formation, inp, 1.0
         if self.morph is not None:
             step_formation, step_inp, tau_new = self._morph_inputs(formation, inp)
+        # P, the reference in force: before the first of this activation, the own slot at the
+        # tick's start (where a drone that needed no join is), so that a guard correction on
+        # the first tick is clipped to v_max dt from there as every later one is
+        anchor_m = (
+            core.vrb_position(inp.eta, formation.base_m[self.index])
+            if self.in_force_m is None
+            else self.in_force_m
+        )
         result = core.step(step_formation, p, step_inp)
         reason, pairs = self._inadmissible(
             formation, step_formation, inp, result, repulsion_covariances_m2
@@ -219,11 +227,7 @@ class PlannerSafety:
                 p.consensus_gain, p.normalise_consensus,
             )
             eta = inp.eta - p.dt_s * cons
-            proposed = (
-                core.vrb_position(inp.eta, formation.base_m[self.index])
-                if self.in_force_m is None
-                else self.in_force_m
-            )
+            proposed = anchor_m
             formation_out = formation
         else:
             eta = result.eta
@@ -242,7 +246,7 @@ class PlannerSafety:
             return formation_out, eta, result, proposed, report
         guarded = core_guard.guard_reference(
             proposed,
-            self.in_force_m,
+            anchor_m,
             float(self.radii_m[self.index]),
             inp.covariances_m2[self.index],
             neighbours,

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from swarmform.config import load_config_text
@@ -300,6 +300,14 @@ _MESSAGE = st.fixed_dictionaries(
         st.floats(-0.5, 0.5), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
         st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
     ),
+)
+@example(  # CI found it: the guard's first correction of an activation was not clipped
+    ticks=[[{
+        "sender": "b", "eta": (0.0, 5.0, 5.0, 0.0, 0.0), "variances": (1.0, 1.0),
+        "correlation": 0.0, "position": (0.0, 4.0), "reference": None, "eta_rate": None,
+        "healthy": False, "seq": 0, "sent_offset_s": 0.0,
+    }]],
+    command=(0.0, 0.0, 0.0, 0.0, 0.0),
 )
 def test_whatever_the_neighbours_send_the_reference_moves_at_most_v_max_dt(
     ticks: list[list[dict[str, Any]]], command: tuple[float, ...]
