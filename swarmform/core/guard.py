@@ -37,6 +37,12 @@ onto the intersection (:func:`swarmform.core.projection.project_exact_rows`); if
 empty, the reference holds at ``P``. Either way the move from ``P`` is then clipped to
 ``v_max dt`` (the speed limit holds for the reference actually sent).
 
+Reach. The step limits the motion of the *slot* of eta (eqs. 39-40), which is ``P`` only
+while the references sent are the slots: after a guard correction or a hold the next
+proposal is up to a tick's correction away from ``P``. So before any row is tested a proposal
+beyond ``v_max dt`` from ``P`` is moved back onto that disc (counted as the guard acting);
+in clean runs the reference sent is the slot and this never happens.
+
 Why rows 1 keep the pair out of the eps-zone. Invariant: the references in force are at
 least ``R_ij`` apart. When i switches from ``P`` to ``x`` while j's reference in force is
 ``y``, and i holds ``rho_j = y``: ``x`` is ``>= R/2`` beyond the bisector of ``(P, y)`` and
@@ -76,6 +82,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from swarmform.core.chance import lambda_max, pair_covariance, required_distance_m
+from swarmform.core.limits import DISPLACEMENT_REL_TOL
 from swarmform.core.projection import project_exact_rows
 from swarmform.core.real import Real, floats
 
@@ -381,31 +388,46 @@ def guard_reference(
     """The guarded reference (module docstring). ``in_force_m`` is ``P``, the reference last
     sent (None before the first: the proposal is its own anchor)."""
     anchor = proposed_m if in_force_m is None else in_force_m
+    limit_m = params.v_max_m_s * params.dt_s
+    proposed_m, clipped = _within_reach(anchor, proposed_m, limit_m)
     k = int(nb.table.shape[0])
     if provably_clear(
         anchor, proposed_m, own_radius_m, own_covariance_m2, nb, params, obstacles_m
     ):
-        return GuardResult(proposed_m, False, False, np.zeros(k, dtype=bool), math.inf)
+        return GuardResult(proposed_m, clipped, False, np.zeros(k, dtype=bool), math.inf)
     normals, beta, owner = guard_rows(
         anchor, proposed_m, own_radius_m, own_covariance_m2, nb, params, obstacles_m
     )
     violated = np.zeros(k, dtype=bool)
     if beta.shape[0] == 0:
-        return GuardResult(proposed_m, False, False, violated, math.inf)
+        return GuardResult(proposed_m, clipped, False, violated, math.inf)
     x, y = float(proposed_m[0]), float(proposed_m[1])
     slack = normals @ np.array([x, y]) - beta
     min_slack = float(slack.min())
     scale_m = 1.0 + abs(x) + abs(y)
     if min_slack >= -SLACK_TOL_M * scale_m:
-        return GuardResult(proposed_m, False, False, violated, min_slack)
+        return GuardResult(proposed_m, clipped, False, violated, min_slack)
     bad = owner[slack < -SLACK_TOL_M * scale_m]
     violated[bad[bad >= 0]] = True
     res = project_exact_rows(x, y, normals, beta)
     held = bool(res.infeasible)
     target = np.array(anchor, dtype=np.float64, copy=True) if held else res.scale
     step_m = target - anchor
-    limit_m = params.v_max_m_s * params.dt_s
     length_m = math.hypot(float(step_m[0]), float(step_m[1]))
     if length_m > limit_m:
         target = anchor + step_m * (limit_m / length_m)
     return GuardResult(target, True, held, violated, min_slack)
+
+
+def _within_reach(
+    anchor_m: FloatArray, proposed_m: FloatArray, limit_m: float
+) -> tuple[FloatArray, bool]:
+    """The proposal, moved back onto the ``v_max dt`` disc around ``P`` if it lies beyond it
+    (module docstring, "Reach"), and whether it was."""
+    dx = float(proposed_m[0]) - float(anchor_m[0])
+    dy = float(proposed_m[1]) - float(anchor_m[1])
+    length_m = math.hypot(dx, dy)
+    if length_m <= limit_m * (1.0 + DISPLACEMENT_REL_TOL):
+        return proposed_m, False
+    shrink = limit_m / length_m
+    return np.array([anchor_m[0] + dx * shrink, anchor_m[1] + dy * shrink]), True

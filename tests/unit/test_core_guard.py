@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -148,3 +149,30 @@ def test_neighbours_of_keeps_every_field() -> None:
     np.testing.assert_array_equal(nb.radius_m, radius)
     np.testing.assert_array_equal(nb.age_s, age)
     assert nb.following.tolist() == [True, False, True, True, False]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    angle=st.floats(0.0, 2 * np.pi),
+    distance_m=st.floats(0.0, 50.0),
+    far_m=st.floats(30.0, 1e4),
+)
+def test_a_proposal_beyond_reach_of_the_reference_in_force_is_brought_back(
+    angle: float, distance_m: float, far_m: float
+) -> None:
+    """Reach (module docstring): whatever the proposal, the reference returned is within
+    v_max dt of P; a clear proposal within reach is returned untouched."""
+    anchor = np.array([3.0, -2.0])
+    proposed = anchor + distance_m * np.array([np.cos(angle), np.sin(angle)])
+    nb = Neighbours.of(
+        np.array([[far_m, far_m]]), np.array([[far_m, far_m]]), np.array([0.01 * np.eye(2)]),
+        np.array([0.5]), np.array([0.0]), np.array([True]),
+    )
+    result = guard_reference(proposed, anchor, 0.5, 0.01 * np.eye(2), nb, PARAMS)
+    limit_m = PARAMS.v_max_m_s * PARAMS.dt_s
+    moved_m = float(np.hypot(*(result.reference_m - anchor)))
+    assert moved_m <= limit_m * (1 + 1e-9)
+    if distance_m <= limit_m:
+        assert not result.acted and np.array_equal(result.reference_m, proposed)
+    else:
+        assert result.acted and moved_m == pytest.approx(limit_m)

@@ -96,6 +96,12 @@ def test_degraded_estimate_between_obstacles_holds_instead_of_thrashing() -> Non
     times = data["times_s"][held]
     assert times.min() >= 27.0 and times.max() <= 34.0  # while the estimate is degraded
     assert consensus_errors(data["etas"])[held].max() <= 0.2
+    # Leaving a hold, the slot of eta (moved by consensus while the reference held) is not
+    # where the reference is: the reference still moves at most v_max dt per tick (it jumped
+    # 2.8 m before the guard's reach rule).
+    config = load_config(SCENARIOS / "corridor_degraded.toml")
+    steps_m = np.hypot(*np.moveaxis(np.diff(data["reference_m"], axis=0), -1, 0))
+    assert steps_m.max() <= config.controller.v_max_m_s * config.controller.dt_s * (1 + 1e-9)
 
 
 # ------------------------------------------------------------------ a hostile member
