@@ -412,22 +412,23 @@ def guard_reference(
     res = project_exact_rows(x, y, normals, beta)
     held = bool(res.infeasible)
     target = np.array(anchor, dtype=np.float64, copy=True) if held else res.scale
-    step_m = target - anchor
-    length_m = math.hypot(float(step_m[0]), float(step_m[1]))
-    if length_m > limit_m:
-        target = anchor + step_m * (limit_m / length_m)
+    target, _ = _within_reach(anchor, target, limit_m, rel_tol=0.0)
     return GuardResult(target, True, held, violated, min_slack)
 
 
 def _within_reach(
-    anchor_m: FloatArray, proposed_m: FloatArray, limit_m: float
+    anchor_m: FloatArray,
+    proposed_m: FloatArray,
+    limit_m: float,
+    rel_tol: float = DISPLACEMENT_REL_TOL,
 ) -> tuple[FloatArray, bool]:
     """The proposal, moved back onto the ``v_max dt`` disc around ``P`` if it lies beyond it
-    (module docstring, "Reach"), and whether it was."""
+    by more than ``rel_tol`` (module docstring, "Reach"; the step's own limit allows
+    ``DISPLACEMENT_REL_TOL``, a correction none), and whether it was."""
     dx = float(proposed_m[0]) - float(anchor_m[0])
     dy = float(proposed_m[1]) - float(anchor_m[1])
     length_m = math.hypot(dx, dy)
-    if length_m <= limit_m * (1.0 + DISPLACEMENT_REL_TOL):
+    if length_m <= limit_m * (1.0 + rel_tol):
         return proposed_m, False
     shrink = limit_m / length_m
     return np.array([anchor_m[0] + dx * shrink, anchor_m[1] + dy * shrink]), True
