@@ -190,11 +190,7 @@ class OperatorSession:
         if self.recorder is not None:
             self.recorder.rate(now_s, rate, deadman)
 
-        for agent_id, seqs in self.status.acked_seqs().items():
-            self.modes.on_ack(agent_id, seqs)
-        live = self.status.live_agents()
-        for msg in self.modes.retries_due(now_s, live):
-            self._send(msg)
+        live = self._retry_unacked(now_s)
         warnings = self.modes.warnings(live, now_s)
         if self.publish_errors:
             warnings.append(f"publish failed {self.publish_errors} times")
@@ -236,12 +232,16 @@ class OperatorSession:
         (at most `mode_give_up_s` after it was issued)."""
         self.last_rate, self.last_deadman = np.zeros(5), False
         self._send(self.rates.make(np.zeros(5), False, now_s))
+        return self.modes.retrying(self._retry_unacked(now_s), now_s)
+
+    def _retry_unacked(self, now_s: float) -> list[str]:
+        """Take the agents' acknowledgements and republish what is due; the live agents."""
         for agent_id, seqs in self.status.acked_seqs().items():
             self.modes.on_ack(agent_id, seqs)
         live = self.status.live_agents()
         for msg in self.modes.retries_due(now_s, live):
             self._send(msg)
-        return self.modes.retrying(live, now_s)
+        return live
 
     def close(self, now_s: float) -> None:
         """Tell the swarm the stick is released (zero rate, deadman off) before going away,
