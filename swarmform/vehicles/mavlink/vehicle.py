@@ -1016,9 +1016,9 @@ class MavlinkVehicle:
         elif phase == "streaming":
             assert self._stream_since_s is not None
             last_s = self._last_setpoint_tx_s
-            if last_s is None or now_s - last_s >= PX4_STREAM_GAP_S:
-                self._stream_since_s = now_s  # a stalled stream: PX4 counts from its resumption
-            elif now_s - self._stream_since_s >= self._cfg.px4_stream_before_offboard_s:
+            # after a stall the stream's next setpoint restarts the count (`_send_setpoint`)
+            flowing = last_s is not None and now_s - last_s < PX4_STREAM_GAP_S
+            if flowing and now_s - self._stream_since_s >= self._cfg.px4_stream_before_offboard_s:
                 self._submit_mode(now_s)
         elif phase == "taking_off":
             altitude_m = -self._local_ned[2] if self._local_ned is not None else 0.0
