@@ -74,6 +74,9 @@ class AgentRow:
     guard_acted: int | None = None
     guard_neighbours: tuple[str, ...] = ()
     shape_refused: int = 0
+    late_commands: int = 0
+    """Timed commands (shape changes) that reached the agent after their instant: it applied
+    them on receipt, not at the instant the others did."""
     morph_progress: float | None = None
     altitude_m: float | None = None
     position_m: tuple[float, float] | None = None
@@ -345,6 +348,7 @@ class SwarmStatus:
                 guard_acted=None if tm is None else tm.guard_acted,
                 guard_neighbours=() if tm is None else tuple(tm.guard_neighbours),
                 shape_refused=0 if tm is None else tm.shape_refused,
+                late_commands=0 if tm is None else tm.late_commands,
                 morph_progress=None if tm is None else tm.morph_progress,
                 altitude_m=None if tm is None else tm.altitude_m,
                 position_m=_where(st),
@@ -403,6 +407,10 @@ class SwarmStatus:
             out.append(f"{r.agent_id}: separation guard acted {r.guard_acted}×{near}")
         if r.shape_refused:
             out.append(f"{r.agent_id}: {r.shape_refused} shape command(s) refused")
+        if r.late_commands:
+            out.append(
+                f"{r.agent_id}: {r.late_commands} timed command(s) arrived late, applied on receipt"
+            )
         if r.waiting_for_takeoff and r.alive is not False:
             out.append(
                 f"{r.agent_id}: active but on the ground: no formation flight until `takeoff`"

@@ -702,6 +702,7 @@ class AgentNode:
                 guard_neighbours=self._guard_neighbours,
                 hold_ticks=tally.hold_ticks,
                 shape_refused=tally.shape_refused,
+                late_commands=self.commands.late_commands,
                 morph_progress=None if safety is None else safety.morph_tau,
                 neighbour_rejected=dict(self.planner.rejected),
                 faults=self.faults,

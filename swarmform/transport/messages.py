@@ -256,6 +256,9 @@ class Telemetry(_Header):
         OptText, Doc("why the autopilot flies the drone on its own (None: it follows the agent)")
     ] = None
     takeovers: Annotated[Count, Doc("autopilot takeovers seen since start")] = 0
+    late_commands: Annotated[
+        Count, Doc("timed operator commands received after their instant, applied on receipt")
+    ] = 0
 
 
 Message = AgentState | RateCommand | ModeCommand | Telemetry

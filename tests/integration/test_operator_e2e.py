@@ -519,14 +519,20 @@ def test_shape_change_is_applied_by_all_agents_at_the_same_instant(
         span = float(np.linalg.norm(line[slot[i]] - grid[i]))
         steps = np.linalg.norm(np.diff(np.array(points[k - 1 : end + 1]), axis=0), axis=1)
         assert float(steps.max()) < 0.5 * span + 1e-9, (agent, steps)  # a morph, not a jump
-        started[agent] = states[k].sent_time_s
+        # The morph started at this agent's first tick at or after the agreed instant (the
+        # effective time on the operator clock + the minimum one-way delay, ~1 ms here), on the
+        # agent's own tick record: a tick the host delays (a loaded CI machine) is late on the
+        # wall clock for every agent alike, and is not what this test is about.
+        tick_s = [m.tick_time_s if m.tick_time_s is not None else m.sent_time_s for m in states]
+        assert tick_s[k - 1] < effective_s + 0.02 and tick_s[k] >= effective_s - 0.02, (
+            agent, tick_s[k - 1] - effective_s, tick_s[k] - effective_s
+        )
+        started[agent] = tick_s[k]
     ys = [base_point(s)[1] for a in AGENTS if (s := live.probe.latest_state(a)) is not None]
     assert max(ys) - min(ys) < 1e-6, ys
-    # Every agent started at its first tick at or after the agreed instant (effective time on
-    # the operator clock + the minimum one-way delay, ~1 ms here): within one tick of it.
-    for agent, at_s in started.items():
-        assert effective_s - 0.02 <= at_s <= effective_s + DT_S + 0.05, (agent, at_s, effective_s)
-    assert max(started.values()) - min(started.values()) <= 0.2, started
+    # None applied it late (on receipt, at an instant of its own): the lead covered delivery.
+    late = {a: t.late_commands for a in AGENTS if (t := live.probe.latest_telemetry(a))}
+    assert set(late) == set(AGENTS) and not any(late.values()), late
     # … and each acknowledged the command in its telemetry, so the console stops retrying.
     seq = command.seq
     assert wait_for(

@@ -404,7 +404,7 @@ GOLDEN_HEX = {
         "6163746564c2aa696e6665617369626c65c2ae706f736974696f6e5f76616c6964c3"
     ),
     "telemetry": (
-        "de0025a46b696e64a974656c656d65747279a6736368656d6101a973656e6465725f6964a26132a3"
+        "de0026a46b696e64a974656c656d65747279a6736368656d6101a973656e6465725f6964a26132a3"
         "73657100ab73656e745f74696d655f73cb0000000000000000a46d6f6465a469646c65a561726d65"
         "64c2a8616972626f726e65c2a47469636b00ac6d69737365645f7469636b7300b17469636b5f6a69"
         "747465725f7039395f73cb0000000000000000aa6e65696768626f75727380a56c696e6b7380ac6d"
@@ -416,7 +416,7 @@ GOLDEN_HEX = {
         "645f68656c6400b067756172645f6e65696768626f75727390aa686f6c645f7469636b7300ad7368"
         "6170655f7265667573656400ae6d6f7270685f70726f6772657373c0aa616c7469747564655f6dc0"
         "af6d6f64655f736571735f61636b656490b26e65696768626f75725f72656a656374656480a66661756c747300"
-        "a874616b656f766572c0a974616b656f7665727300"
+        "a874616b656f766572c0a974616b656f7665727300ad6c6174655f636f6d6d616e647300"
     ),
 }
 MODE_BEFORE_ASSIGNMENT_HEX = (
@@ -517,8 +517,8 @@ def test_the_tables_drive_keys_and_qos() -> None:
 @pytest.mark.parametrize(
     ("name", "before", "added"),
     # telemetry: 9 safety fields, altitude_m, then acked seqs, neighbour rejections, faults,
-    # takeover, takeovers
-    [("mode", MODE_BEFORE_ASSIGNMENT_HEX, 1), ("telemetry", TELEMETRY_BEFORE_SAFETY_HEX, 15)],
+    # takeover, takeovers, late_commands
+    [("mode", MODE_BEFORE_ASSIGNMENT_HEX, 1), ("telemetry", TELEMETRY_BEFORE_SAFETY_HEX, 16)],
 )
 def test_new_fields_are_appended_to_the_previous_layout(name: str, before: str, added: int) -> None:
     """The morph and safety fields only append entries: the previous bytes are a prefix of

@@ -75,6 +75,7 @@ def test_warnings_and_row_fields() -> None:
             neighbours={"a2": NeighbourStatus(alive=True, age_s=2.0, stale=True)},
             links={"a2": {"sent": 10, "dropped": 1, "delivered": 9, "mean_delay_s": 0.005}},
             warnings=("vehicle degraded",),
+            late_commands=1,
         ),
         0.0,
     )
@@ -85,6 +86,7 @@ def test_warnings_and_row_fields() -> None:
     assert "a1: operator failsafe" in w
     assert "a1: constraints infeasible" in w
     assert "a1: vehicle degraded" in w
+    assert "a1: 1 timed command(s) arrived late, applied on receipt" in w
     assert "a3: agent lost (liveliness token gone)" in w
     assert "a4: never seen" in w
     assert "a2: state stale (2.0 s)" in w

@@ -371,6 +371,19 @@ def test_a_shape_command_switches_every_node_at_its_effective_time() -> None:
     # ... and ends in the same base: a line along x
     bases = {tuple(np.round(n.planner.formation.base_m[:, 1], 9)) for n in swarm.nodes}
     assert bases == {(0.0, 0.0, 0.0, 0.0)}
+    assert {t.late_commands for t in swarm.telemetry} == {0}
+
+
+def test_a_shape_command_past_its_instant_is_applied_on_receipt_and_reported() -> None:
+    """A retry that arrives after the agreed instant cannot switch with the others: the node
+    applies it at once and says so in its telemetry, which the console shows."""
+    swarm = Swarm(config(autostart=True))
+    swarm.tick(2, rate=0.0)
+    swarm.command("shape", "line", lead_s=-0.3)
+    swarm.tick(12, rate=0.0)
+    assert {n.shape for n in swarm.nodes} == {"line"}
+    last = {t.sender_id: t for t in swarm.telemetry}
+    assert set(last) == set(IDS) and {t.late_commands for t in last.values()} == {1}
 
 
 def test_a_closed_node_fails_loudly_instead_of_flying_deaf() -> None:
