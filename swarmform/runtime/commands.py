@@ -11,10 +11,14 @@ with `effective_time_s` = its own clock + `shape_lead_s`, and each agent maps th
 operator clock onto its own with an offset estimated from every operator
 message: offset ≈ min over a recent window of (receive_time − sent_time),
 which is the clock offset plus the *minimum* one-way delay, so jitter and
-queuing do not move it. Agents that received the command at different times,
-even with different local clocks, thus switch within the spread of their
-minimum delays (sub-millisecond on a LAN). A command that arrives after its
-effective time is applied on receipt and counted in `late_commands`.
+queuing do not move it. The minimum is taken after dropping the `OFFSET_OUTLIERS` lowest
+samples: one message stamped ahead of the operator's clock (a console's clock stepped, a
+corrupted send time) would otherwise pull the offset down for a whole window and make every
+shape command of it "late", applied on receipt at a different instant on each agent.
+Agents that received the command at different times, even with different local clocks,
+thus switch within the spread of their minimum delays (sub-millisecond on a LAN). A command
+that arrives after its effective time is applied on receipt and counted in `late_commands`
+(in telemetry, and on the console).
 Among shape commands already in force the highest sequence number wins, so the
 outcome does not depend on the order in which duplicates or retries arrive.
 
@@ -43,6 +47,7 @@ The wall clock is injected (`wall_time_s`, seconds since the epoch), never read 
 
 from __future__ import annotations
 
+import heapq
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -61,6 +66,11 @@ MAX_LEAD_CHECK_S = MAX_SHAPE_LEAD_S + 1e-6
 OFFSET_WINDOW_S = 10.0
 """How much history the clock-offset minimum uses: long enough to contain a
 minimum-delay sample at 20 Hz, short enough to follow clock drift (≈1e-5)."""
+OFFSET_OUTLIERS = 2
+"""The lowest offset samples of the window left out of the minimum (module doc; fewer while
+the window holds fewer than twice as many and one): at 20 Hz a window holds ~200, so the
+estimate is the third-lowest delay, within tens of µs of the lowest on a LAN, and a console
+whose offset legitimately dropped is followed after 3 messages."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +132,9 @@ class CommandState:
         """Estimated local − operator clock (includes the minimum one-way delay)."""
         if not self._offset_samples:
             return None
-        return min(off for _t, off in self._offset_samples)
+        dropped = min(OFFSET_OUTLIERS, (len(self._offset_samples) - 1) // 2)  # under half
+        lowest = heapq.nsmallest(dropped + 1, (off for _t, off in self._offset_samples))
+        return lowest[-1]
 
     def _beyond_clock(self, seq: int) -> bool:
         """A seq no console could have counted to yet (module doc)."""

@@ -159,6 +159,24 @@ def test_shape_change_is_simultaneous_across_agents() -> None:
     assert a.late_commands == b.late_commands == 0
 
 
+def test_one_message_stamped_ahead_does_not_make_the_next_shape_command_late() -> None:
+    """The clock offset is a minimum over 10 s: one rate stamped 5 s ahead of the operator's
+    clock (recv - sent 5 s too low) used to pull it down, so a shape command right after was
+    "late" (5 s in the past on the agent's clock) and switched on receipt, not with the
+    others. Two such messages are left out of the minimum; a third moves it."""
+    st = state()
+    off_s = 100.0
+    _feed_rates(st, off_s, [0.002] * 20)  # operator times 0 .. 0.95
+    st.on_rate(rate(20, 1.0 + 5.0), 1.0 + off_s + 0.002)  # its send time 5 s ahead
+    assert st.operator_offset_s == pytest.approx(off_s + 0.002)
+    assert st.on_mode(mode(21, 1.05, "shape", "line", effective_s=2.05), 1.05 + off_s + 0.002)
+    assert st.late_commands == 0
+    assert st.pending_shape(1.1 + off_s) == ("line", pytest.approx(2.05 + off_s + 0.002))
+    st.on_rate(rate(22, 1.1 + 5.0), 1.1 + off_s + 0.002)
+    st.on_rate(rate(23, 1.15 + 5.0), 1.15 + off_s + 0.002)
+    assert st.operator_offset_s == pytest.approx(off_s + 0.002 - 5.0)  # three: followed
+
+
 def test_late_shape_command_applied_on_receipt_and_counted() -> None:
     st = state()
     st.on_rate(rate(0, 0.0), 0.0)
