@@ -98,6 +98,9 @@ REJECT_REASONS = (
 )
 """Every reason `FormationAgent.rejected` counts (`sigma_cap` marks, the others drop)."""
 
+OWN_SIGMA_REASONS = ("own_sigma_invalid", "own_sigma_cap")
+"""Every reason `FormationAgent.own_refused` counts (`FormationAgent.own_covariance`)."""
+
 
 def _lambda_max(covariance_m2: FloatArray) -> float:
     """Largest eigenvalue of a symmetric 2x2 covariance (eq. 45's λ_max)."""
@@ -304,6 +307,8 @@ class FormationAgent:
         self.rejected: dict[str, int] = {}
         """Neighbour states refused (or, `sigma_cap`, marked unhealthy) by reason."""
         self._max_var_m2 = [config.max_sigma_m(other) ** 2 for other in self.ids]
+        self.own_refused: dict[str, int] = {}
+        """The own vehicle's Σ replaced by its cap, by reason (`own_covariance`)."""
         self.eta: FloatArray = np.asarray(config.swarm.initial_eta, dtype=np.float64).copy()
         self._static_obstacles = np.array(
             [(o.x_m, o.y_m, o.radius_m) for o in config.all_obstacles()], dtype=np.float64
@@ -451,6 +456,35 @@ class FormationAgent:
     def _reject(self, reason: str) -> bool:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         return False
+
+    def own_covariance(self, covariance_m2: FloatArray) -> tuple[FloatArray, bool]:
+        """The own vehicle's Σ as this drone plans with it and broadcasts it, and whether it is
+        its vehicle's: the neighbours' Σ rule (module doc) applied where the estimate enters.
+
+        A Σ with a non-finite entry or that is not positive semi-definite says nothing (and
+        eq. 21 would read λ_max(Σ_i + Σ_j) of it as 0, `core.chance.lambda_max`'s clamp: the
+        uncertainty term of every pair of this drone silently dropped), so it is replaced by
+        the cap, ``max_sigma_m² I`` (`own_sigma_invalid`); one whose
+        √λ_max exceeds ``max_sigma_m`` is scaled down to it (`own_sigma_cap`), as every
+        neighbour does on receipt. Either way the drone is not healthy: its neighbours avoid it
+        as an obstacle of the capped size, the one it constrains itself with."""
+        cap_m2 = self._max_var_m2[self.index]
+        cov = covariance_m2
+        try:
+            xx, xy, yx, yy = _entries(cov)
+        except (TypeError, ValueError):
+            xx = xy = yx = yy = math.nan
+        finite = all(math.isfinite(v) for v in (xx, xy, yx, yy))
+        off = 0.5 * (xy + yx) if finite else math.nan
+        if not finite or xx < 0.0 or yy < 0.0 or xx * yy < off * off:
+            self.own_refused["own_sigma_invalid"] = self.own_refused.get("own_sigma_invalid", 0) + 1
+            return cap_m2 * np.eye(2), False
+        var_m2 = core_chance.lambda_max_scalar(xx, off, yy)
+        if var_m2 > cap_m2:
+            self.own_refused["own_sigma_cap"] = self.own_refused.get("own_sigma_cap", 0) + 1
+            shrink = cap_m2 / var_m2
+            return np.array([[xx, off], [off, yy]]) * shrink, False
+        return np.asarray(cov, dtype=np.float64), True
 
     def on_liveliness(self, agent_id: str, alive: bool) -> None:
         j = self._index_of.get(agent_id)

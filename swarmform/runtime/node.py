@@ -232,6 +232,7 @@ class AgentNode:
         self.faults = 0
         """Ticks that raised (each held the vehicle; `runtime.fault_failsafe` followed)."""
         self._refused_seen = 0
+        self._own_sigma_kinds: frozenset[str] = frozenset()
         self.takeover: str | None = None
         """Why the vehicle's autopilot flies the drone on its own, or None (module doc)."""
         self._positions_m: dict[str, tuple[float, float]] = {}
@@ -339,8 +340,11 @@ class AgentNode:
         self._apply_takeover(estimate)
         if estimate is None:
             covariance = np.asarray(self._agent_cfg.covariance_at(now_s), dtype=np.float64)
+            trusted = True
         else:
-            covariance = estimate.covariance_m2
+            covariance, trusted = self.planner.own_covariance(estimate.covariance_m2)
+            if not trusted:
+                self._note_own_sigma(estimate.covariance_m2)
         airborne = estimate is not None and estimate.airborne
         flying = self.mode in PLANNING and (airborne or not self.vehicle.requires_takeoff)
         if flying and not self._was_flying:
@@ -362,7 +366,7 @@ class AgentNode:
         # the neighbours' guards would avoid as if the drone were there.
         told_m = reference_m if sent or estimate is None else estimate.position_m
         if self._state_due(now_s):
-            self._publish_state(now_s, estimate, output, covariance, told_m)
+            self._publish_state(now_s, estimate, output, covariance, told_m, trusted)
         if now_s >= self._next_telemetry_s:
             self._next_telemetry_s = now_s + self._telemetry_period_s
             self._publish_telemetry(now_s, estimate, output)
@@ -456,6 +460,18 @@ class AgentNode:
         if refused > self._refused_seen:
             self._refused_seen = refused
             self._warn(f"operator messages refused: {dict(sorted(self.commands.refused.items()))}")
+
+    def _note_own_sigma(self, reported_m2: FloatArray) -> None:
+        """Warn once per kind of replaced own Σ (the counts are in telemetry `rejected`)."""
+        kinds = frozenset(self.planner.own_refused)
+        if kinds != self._own_sigma_kinds:
+            self._own_sigma_kinds = kinds
+            entries = np.asarray(reported_m2, dtype=np.float64).ravel().tolist()
+            LOG.warning("%s: vehicle covariance %s replaced by its cap", self.agent_id, entries)
+            self._warn(
+                f"vehicle covariance unusable ({', '.join(sorted(kinds))}): planning with the "
+                "cap, reported unhealthy"
+            )
 
     def _warn(self, text: str) -> None:
         self.warnings = [*self.warnings, text][-MAX_WARNINGS:]
@@ -592,8 +608,10 @@ class AgentNode:
         output: TickOutput,
         covariance: FloatArray,
         reference_m: FloatArray | None = None,
+        trusted: bool = True,
     ) -> None:
-        """`reference_m`: what the vehicle is told (default: the planner's reference)."""
+        """`reference_m`: what the vehicle is told (default: the planner's reference);
+        `trusted`: the vehicle's Σ was used as reported (`FormationAgent.own_covariance`)."""
         reference = output.reference_m if reference_m is None else reference_m
         position = reference if estimate is None else estimate.position_m
         truth = self.vehicle.ground_truth_m()
@@ -622,7 +640,7 @@ class AgentNode:
                 ),
                 radius_m=self._agent_cfg.radius_m,
                 mode=self.mode.value,
-                healthy=estimate is not None and estimate.healthy,
+                healthy=estimate is not None and estimate.healthy and trusted,
                 airborne=estimate is not None and estimate.airborne,
                 reference_m=(float(reference[0]), float(reference[1])),
                 eta_rate=(r[0], r[1], r[2], r[3], r[4]),
@@ -693,7 +711,11 @@ class AgentNode:
                 operator_failsafe=self.operator_failsafe,
                 altitude_m=None if estimate is None else float(estimate.altitude_m),
                 warnings=tuple(self.warnings + vehicle_warnings),
-                rejected={**self.bus.rejections.snapshot(), **self.commands.refused},
+                rejected={
+                    **self.bus.rejections.snapshot(),
+                    **self.commands.refused,
+                    **self.planner.own_refused,
+                },
                 holding=safety is not None and safety.holding,
                 infeasible_reason=None if safety is None else safety.reason,
                 infeasible_pairs=() if safety is None else safety.pairs,

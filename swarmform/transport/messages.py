@@ -212,7 +212,8 @@ class Telemetry(_Header):
     ``links`` maps src_id -> NETEM counters (sent, delivered, dropped, ... as numbers).
     ``rejected`` counts payloads the transport refused by reason, and operator messages the
     agent refused (``operator_future_seq``, ``operator_out_of_order``,
-    ``operator_far_effective_time``);
+    ``operator_far_effective_time``), and the own vehicle's covariances replaced by the cap
+    (``own_sigma_invalid``, ``own_sigma_cap``; `FormationAgent.own_covariance`);
     ``neighbour_rejected`` counts neighbour states the planner refused, by reason
     (``runtime.formation_agent.REJECT_REASONS``); ``faults`` the ticks that raised (each held
     the vehicle).

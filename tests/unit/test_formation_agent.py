@@ -341,3 +341,19 @@ def test_whatever_the_neighbours_send_the_reference_moves_at_most_v_max_dt(
         assert np.all(np.isfinite(out.eta)) and np.all(np.isfinite(out.reference_m))
         assert float(np.hypot(*(out.reference_m - previous))) <= step_max_m, (k, out)
         previous = out.reference_m
+
+
+def test_the_own_covariance_passes_as_reported_up_to_the_cap() -> None:
+    """`own_covariance` leaves a usable Σ alone, up to and including √λ_max = max_sigma_m;
+    beyond it Σ is scaled onto the cap (its shape kept), counted."""
+    agent = _agent()
+    cap_m2 = agent.own_covariance(np.full((2, 2), np.nan))[0][0, 0]
+    assert agent.own_refused == {"own_sigma_invalid": 1}
+    for cov in (SIGMA2, np.array([[0.02, 0.01], [0.01, 0.03]]), cap_m2 * np.eye(2)):
+        used, trusted = agent.own_covariance(cov)
+        assert trusted and np.array_equal(used, cov)
+    used, trusted = agent.own_covariance(np.array([[4.0, 1.0], [1.0, 2.0]]) * cap_m2)
+    assert not trusted
+    np.testing.assert_allclose(np.linalg.eigvalsh(used).max(), cap_m2, rtol=1e-12)
+    np.testing.assert_allclose(used[0, 1] / used[0, 0], 0.25, rtol=1e-12)
+    assert agent.own_refused == {"own_sigma_invalid": 1, "own_sigma_cap": 1}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -68,6 +69,19 @@ class NoFixUntil(SimVehicle):
 
     def estimate(self) -> VehicleEstimate | None:  # type: ignore[override]
         return None if self.now_s < self.fix_at_s else super().estimate()
+
+
+class BadCovariance(SimVehicle):
+    """A sim vehicle whose estimate reports `covariance` (an EKF gone wrong, a buggy driver)
+    when one is set."""
+
+    covariance: FloatArray | None = None
+
+    def estimate(self) -> VehicleEstimate | None:  # type: ignore[override]
+        real = super().estimate()
+        if real is None or self.covariance is None:
+            return real
+        return dataclasses.replace(real, covariance_m2=self.covariance)
 
 
 class Swarm:
@@ -384,6 +398,44 @@ def test_a_shape_command_past_its_instant_is_applied_on_receipt_and_reported() -
     assert {n.shape for n in swarm.nodes} == {"line"}
     last = {t.sender_id: t for t in swarm.telemetry}
     assert set(last) == set(IDS) and {t.late_commands for t in last.values()} == {1}
+
+
+@pytest.mark.parametrize(
+    ("covariance", "reason"),
+    [
+        (np.array([[np.nan, 0.0], [0.0, 0.01]]), "own_sigma_invalid"),
+        (-0.01 * np.eye(2), "own_sigma_invalid"),
+        (np.array([[0.01, 0.5], [0.5, 0.01]]), "own_sigma_invalid"),  # indefinite
+        (1e12 * np.eye(2), "own_sigma_cap"),
+    ],
+)
+def test_a_vehicle_covariance_that_says_nothing_is_capped_counted_and_reported(
+    covariance: FloatArray, reason: str
+) -> None:
+    """The vehicle's Σ enters at the node: one that is not a covariance (NaN, not positive
+    semi-definite) would drop the pairs' uncertainty term, one of 1e12 would make the drone an
+    obstacle of 3e6 m to itself. The node plans with the cap, broadcasts the cap (so its
+    neighbours avoid it as the same obstacle), says it is unhealthy, counts and warns."""
+    swarm = Swarm(config(autostart=True), BadCovariance)
+    bad = swarm.nodes[0].vehicle
+    assert isinstance(bad, BadCovariance)
+    bad.covariance = covariance
+    swarm.tick(12, rate=0.0)
+    node = swarm.nodes[0]
+    cap_m = node.config.max_sigma_m("a")
+    states = [m for m in swarm.states if m.sender_id == "a"]
+    assert states and all(not m.healthy for m in states)
+    xx, xy, yy = states[-1].covariance_m2
+    lam = 0.5 * (xx + yy) + np.hypot(0.5 * (xx - yy), xy)
+    assert np.isfinite([xx, xy, yy]).all() and lam == pytest.approx(cap_m**2)
+    assert node.last is not None and np.isfinite(node.last.covariance_m2).all()
+    assert node.planner.own_refused == {reason: 12}
+    tm = [t for t in swarm.telemetry if t.sender_id == "a"][-1]
+    assert tm.rejected.get(reason, 0) > 0
+    assert any("vehicle covariance unusable" in w for w in tm.warnings), tm.warnings
+    # the others have the healthy default and count nothing
+    assert all(n.planner.own_refused == {} for n in swarm.nodes[1:])
+    assert all(m.healthy for m in swarm.states if m.sender_id == "b")
 
 
 def test_a_closed_node_fails_loudly_instead_of_flying_deaf() -> None:
