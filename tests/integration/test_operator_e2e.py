@@ -397,12 +397,12 @@ def test_killed_operator_agents_hold_then_run_the_failsafe(
         last_recv_s = max(live.probe.operator_recv_s)
     assert before_kill_s - 0.5 < last_sent_s <= last_recv_s
     # An agent may have missed the last best-effort sample (then its timer started a period
-    # earlier); an agent acts at its first tick past the threshold (≤ Δt) and may be late
-    # under load.
+    # earlier); an agent acts at its first tick past the threshold, judged on its own tick
+    # record (a tick the loaded host starts late is late for any threshold alike).
     lower_s = last_sent_s - OPERATOR_PERIOD_S
-    # Loop jitter: on 2 shared cores a tick can start ~0.3 s late while other tests spawn
-    # their processes; still far from the 0.5 s / 2 s thresholds under test.
-    upper_s = last_recv_s + DT_S + 0.3
+    # Its receipt of that sample may lag the probe's: on 2 shared cores a process can be
+    # starved ~0.3 s while other tests spawn theirs; still far from the 0.5 s / 2 s thresholds.
+    upper_s = last_recv_s + 0.3
     mode = f"failsafe_{failsafe}"
 
     def in_failsafe() -> bool:
@@ -428,15 +428,26 @@ def test_killed_operator_agents_hold_then_run_the_failsafe(
 
     assert wait_for(frozen_long_enough, 2.0)  # ≥ 5 ticks in the failsafe to compare
 
+    def tick_of(m: AgentState) -> float:
+        return m.tick_time_s if m.tick_time_s is not None else m.sent_time_s
+
+    def first_tick_past(after: list[AgentState], k: int, threshold_s: float) -> bool:
+        """State k is of the agent's first tick at or after the threshold window: its own
+        tick is past the lower end, the one before it not past the upper end."""
+        return tick_of(after[k]) > lower_s + threshold_s and (
+            k == 0 or tick_of(after[k - 1]) <= upper_s + threshold_s
+        )
+
     for agent in AGENTS:
         after = [m for m in live.probe.states_of(agent) if m.sent_time_s > before_kill_s]
-        zero = next(m for m in after if m.eta_rate == (0.0,) * 5)
-        entered = next(m for m in after if m.mode == mode)
+        k_zero = next(k for k, m in enumerate(after) if m.eta_rate == (0.0,) * 5)
+        k_entered = next(k for k, m in enumerate(after) if m.mode == mode)
+        zero, entered = after[k_zero], after[k_entered]
         # 1. hold: the stale rate is applied until it is hold_after_s old, then zero — not
-        # before (SIGKILL sent no release) and not much after (next tick + loop jitter).
-        assert lower_s + HOLD_AFTER_S < zero.sent_time_s <= upper_s + HOLD_AFTER_S, (
+        # before (SIGKILL sent no release) and not later than the first tick after.
+        assert first_tick_past(after, k_zero, HOLD_AFTER_S), (
             agent,
-            zero.sent_time_s - last_sent_s,
+            [tick_of(m) - last_sent_s for m in after[max(k_zero - 1, 0) : k_zero + 1]],
         )
         assert zero.mode == "active"
         # η stopped changing: past the zero-rate tick (+ 3 ticks for the copies' consensus
@@ -447,9 +458,9 @@ def test_killed_operator_agents_hold_then_run_the_failsafe(
         assert max(phis) - min(phis) < 0.01, (agent, phis)  # only consensus residue
         assert all(m.eta_rate == (0.0,) * 5 and m.mode == "active" for m in held)
         # 2. failsafe: after operator_lost_after_s without any operator message.
-        assert lower_s + LOST_AFTER_S < entered.sent_time_s <= upper_s + LOST_AFTER_S, (
+        assert first_tick_past(after, k_entered, LOST_AFTER_S), (
             agent,
-            entered.sent_time_s - last_sent_s,
+            [tick_of(m) - last_sent_s for m in after[max(k_entered - 1, 0) : k_entered + 1]],
         )
         # In the failsafe η is frozen exactly (the planner no longer steps).
         frozen = [m for m in after if m.sent_time_s >= entered.sent_time_s]
