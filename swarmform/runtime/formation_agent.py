@@ -480,11 +480,13 @@ class FormationAgent:
             self.own_refused["own_sigma_invalid"] = self.own_refused.get("own_sigma_invalid", 0) + 1
             return cap_m2 * np.eye(2), False
         var_m2 = core_chance.lambda_max_scalar(xx, off, yy)
-        if var_m2 > cap_m2:
-            self.own_refused["own_sigma_cap"] = self.own_refused.get("own_sigma_cap", 0) + 1
-            shrink = cap_m2 / var_m2
-            return np.array([[xx, off], [off, yy]]) * shrink, False
-        return np.asarray(cov, dtype=np.float64), True
+        if var_m2 <= cap_m2:
+            return np.asarray(cov, dtype=np.float64), True
+        self.own_refused["own_sigma_cap"] = self.own_refused.get("own_sigma_cap", 0) + 1
+        if not math.isfinite(var_m2):  # entries near the float limit: only the size is known
+            return cap_m2 * np.eye(2), False
+        # each entry / λ_max is at most 1 in size: no overflow, and no underflow of a shrink
+        return np.array([[xx, off], [off, yy]]) / var_m2 * cap_m2, False
 
     def on_liveliness(self, agent_id: str, alive: bool) -> None:
         j = self._index_of.get(agent_id)

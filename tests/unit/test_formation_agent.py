@@ -300,6 +300,10 @@ _MESSAGE = st.fixed_dictionaries(
         st.floats(-0.5, 0.5), st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
         st.floats(-3.0, 3.0), st.floats(-3.0, 3.0),
     ),
+    own=st.lists(  # the own vehicle's Σ entries (xx, xy, yx, yy), anything a driver may say
+        st.one_of(st.none(), st.tuples(*[st.floats(allow_nan=True, allow_infinity=True)] * 4)),
+        max_size=25,
+    ),
 )
 @example(  # CI found it: the guard's first correction of an activation was not clipped
     ticks=[[{
@@ -308,15 +312,20 @@ _MESSAGE = st.fixed_dictionaries(
         "healthy": False, "seq": 0, "sent_offset_s": 0.0,
     }]],
     command=(0.0, 0.0, 0.0, 0.0, 0.0),
+    own=[(1e308, 0.0, 0.0, 1e308), (1e308, 1e308, 1e308, 1e308), (1e300, 0.0, 0.0, 1e-300)],
 )
 def test_whatever_the_neighbours_send_the_reference_moves_at_most_v_max_dt(
-    ticks: list[list[dict[str, Any]]], command: tuple[float, ...]
+    ticks: list[list[dict[str, Any]]],
+    command: tuple[float, ...],
+    own: list[tuple[float, float, float, float] | None],
 ) -> None:
     """Issue 9's promise where the data enter: any stream the codec lets through (finite
-    numbers, positive-definite Σ, any seq and clock) from members and a non-member, and the
-    agent's tick never raises, keeps η and its reference finite, and moves the reference at
-    most v_max·Δt per tick (eq. 39–40's true speed limit)."""
+    numbers, positive-definite Σ, any seq and clock) from members and a non-member, any Σ
+    from the own vehicle (through `own_covariance`, as the node passes it), and the agent's
+    tick never raises, keeps η and its reference finite, and moves the reference at most
+    v_max·Δt per tick (eq. 39–40's true speed limit)."""
     agent = _agent()
+    cap_m2 = agent.config.max_sigma_m("a") ** 2
     dt_s = agent.params.dt_s
     step_max_m = agent.params.v_max_m_s * dt_s * (1.0 + 1e-9) + 1e-12
     previous = agent.reference()
@@ -337,7 +346,15 @@ def test_whatever_the_neighbours_send_the_reference_moves_at_most_v_max_dt(
                 eta_rate=None if m["eta_rate"] is None else np.array(m["eta_rate"]),
                 reference_m=None if m["reference"] is None else np.array(m["reference"]),
             )
-        out = agent.tick(now_s, SIGMA2, np.array(command), active=True)
+        raw = own[k] if k < len(own) else None
+        reported = SIGMA2 if raw is None else np.reshape(np.array(raw, dtype=np.float64), (2, 2))
+        own_m2, trusted = agent.own_covariance(reported)
+        eigen_m2 = np.linalg.eigvalsh(own_m2) if np.all(np.isfinite(own_m2)) else [np.nan]
+        # as reported, or sized exactly at the cap (never shrunk below it: that would loosen
+        # the constraints), and always a covariance
+        assert trusted or eigen_m2[-1] == pytest.approx(cap_m2, rel=1e-9), (reported, own_m2)
+        assert eigen_m2[0] >= -1e-12 * cap_m2, (reported, own_m2)
+        out = agent.tick(now_s, own_m2, np.array(command), active=True)
         assert np.all(np.isfinite(out.eta)) and np.all(np.isfinite(out.reference_m))
         assert float(np.hypot(*(out.reference_m - previous))) <= step_max_m, (k, out)
         previous = out.reference_m
