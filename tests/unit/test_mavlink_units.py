@@ -85,6 +85,25 @@ def test_covariance_rule_order_and_floor() -> None:
     assert c == pytest.approx(np.eye(2) * 0.0025)
 
 
+def test_odometry_sigma_not_psd_falls_back_and_an_unfloorable_one_is_isotropic() -> None:
+    """Found by the hostile-link property test: ODOMETRY xx = yy = 0, xy = 4e13 is not a
+    covariance (indefinite), and flooring it gave a singular Σ (the floor's 0.0025 lost next to
+    4e13); it now falls back to GPS. A real but extreme ellipse whose floor floats cannot
+    represent becomes the isotropic λ_max I that contains it."""
+    cov = [0.0] * 21
+    cov[1] = 4e13
+    c, src = position_covariance_m2(
+        pose_covariance=cov, h_acc_mm=500, eph_cm=80, min_sigma_m=0.05, unknown_sigma_m=2.0
+    )
+    assert src == "gps_h_acc" and c == pytest.approx(np.eye(2) * 0.25)
+    cov[0], cov[1], cov[6] = 5e29, 5e29, 5e29  # PSD, eigenvalues 1e30 and 0
+    c, src = position_covariance_m2(
+        pose_covariance=cov, h_acc_mm=500, eph_cm=80, min_sigma_m=0.05, unknown_sigma_m=2.0
+    )
+    assert src == "odometry" and np.linalg.eigvalsh(c)[0] > 0.0
+    assert c == pytest.approx(np.eye(2) * 1e30)
+
+
 def test_type_mask_and_px4_modes() -> None:
     assert TYPE_MASK_POSITION_ONLY == 0b0000_1101_1111_1000 == 3576
     assert not TYPE_MASK_POSITION_ONLY & 0b111 and not TYPE_MASK_POSITION_ONLY & 512

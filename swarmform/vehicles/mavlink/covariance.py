@@ -11,9 +11,11 @@ The rule, first source that is available and fresh wins:
    (a user-range error of 1 m; crude but monotone in the geometry quality).
 4. Otherwise σ = `unknown_sigma_m`.
 
-Finally the covariance is floored: eigenvalues below `min_sigma_m`² are raised to it. This keeps
-Σ positive definite (the chance constraint takes its square root) and stops an over-confident EKF
-from shrinking the collision margins below what the control loop can realise.
+An ODOMETRY covariance that is not positive semi-definite is not one (rule 1 then does not
+apply). Finally the covariance is floored: eigenvalues below `min_sigma_m`² are raised to it
+(`floor_covariance`). This keeps Σ positive definite (the chance constraint takes its square
+root) and stops an over-confident EKF from shrinking the collision margins below what the
+control loop can realise.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ def odometry_covariance_enu(pose_covariance: Sequence[float]) -> FloatArray | No
     c0, c1, c6 = float(pose_covariance[0]), float(pose_covariance[1]), float(pose_covariance[6])
     if not all(math.isfinite(v) for v in (c0, c1, c6)) or c0 < 0.0 or c6 < 0.0:
         return None
+    if c0 * c6 < c1 * c1:  # not positive semi-definite: not a covariance
+        return None
     return np.array([[c6, c1], [c1, c0]], dtype=np.float64)
 
 
@@ -49,11 +53,19 @@ def gps_sigma_m(h_acc_mm: int | None, eph_cm: int | None) -> float | None:
 
 
 def floor_covariance(cov_m2: FloatArray, min_sigma_m: float) -> FloatArray:
-    """Symmetrise and raise every eigenvalue to at least min_sigma_m²."""
+    """Symmetrise and raise every eigenvalue to at least min_sigma_m².
+
+    When the eigenvalues are too far apart for floats to carry the floor (a condition number
+    beyond ~1e16: the rebuilt matrix is singular or worse), the isotropic ``λ_max I`` is used
+    instead: it contains the reported ellipse, so it is the conservative choice."""
     sym = 0.5 * (cov_m2 + cov_m2.T)
+    floor_m2 = min_sigma_m**2
     values, vectors = np.linalg.eigh(sym)
-    values = np.maximum(values, min_sigma_m**2)
+    values = np.maximum(values, floor_m2)
     out: FloatArray = (vectors * values) @ vectors.T
+    out = 0.5 * (out + out.T)
+    if not (np.all(np.isfinite(out)) and np.linalg.eigvalsh(out)[0] >= 0.5 * floor_m2):
+        out = float(values[-1]) * np.eye(2)
     return out
 
 
