@@ -141,8 +141,11 @@ def shape_axis(value: float, dead_zone: float, expo: float) -> float:
     """Dead zone with rescale, then expo: what a binding makes of a normalised value.
 
     |x| ≤ dz → 0, else sign(x)·(|x| − dz)/(1 − dz) so the output still reaches ±1
-    at full deflection; then y = (1 − e)·x + e·x³ (fine control near centre).
+    at full deflection; then y = (1 − e)·x + e·x³ (fine control near centre). A value that is
+    not a number is no deflection (clipping would read NaN as full deflection).
     """
+    if not math.isfinite(value):
+        return 0.0
     x = max(-1.0, min(1.0, value))
     if abs(x) <= dead_zone:
         return 0.0

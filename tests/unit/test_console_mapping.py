@@ -38,6 +38,9 @@ def key(k: str, v: float = 1.0) -> InputEvent:
         (0.5, 0.0, 0.5, 0.5 * 0.5 + 0.5 * 0.125),
         (-0.6, 0.2, 0.5, -(0.5 * 0.5 + 0.5 * 0.125)),
         (3.0, 0.0, 0.0, 1.0),
+        (float("nan"), 0.0, 0.0, 0.0),  # min/max clipping made it 1.0: full deflection
+        (float("inf"), 0.1, 0.5, 0.0),
+        (float("-inf"), 0.1, 0.5, 0.0),
     ],
 )
 def test_shape_axis(x: float, dz: float, e: float, want: float) -> None:
