@@ -109,6 +109,13 @@ MAX_VEHICLE_WARNINGS = 4
 LATENCY_WINDOW = 2000
 ZERO_RATE = np.zeros(5)
 ZERO_RATE.setflags(write=False)
+OWN_LIMIT_WARNINGS: Mapping[str, str] = {
+    "own_sigma_invalid": "vehicle covariance unusable (not a covariance): planning with the "
+    "cap, reported unhealthy",
+    "own_sigma_cap": "vehicle covariance beyond max_sigma_m: planning with the cap, reported "
+    "unhealthy",
+}
+"""The warning for each of `FormationAgent.own_refused`'s reasons, the first time it acts."""
 
 
 class RejectionSource(Protocol):
@@ -232,7 +239,7 @@ class AgentNode:
         self.faults = 0
         """Ticks that raised (each held the vehicle; `runtime.fault_failsafe` followed)."""
         self._refused_seen = 0
-        self._own_sigma_kinds: frozenset[str] = frozenset()
+        self._own_limits_seen: set[str] = set()
         self.takeover: str | None = None
         """Why the vehicle's autopilot flies the drone on its own, or None (module doc)."""
         self._positions_m: dict[str, tuple[float, float]] = {}
@@ -343,8 +350,6 @@ class AgentNode:
             trusted = True
         else:
             covariance, trusted = self.planner.own_covariance(estimate.covariance_m2)
-            if not trusted:
-                self._note_own_sigma(estimate.covariance_m2)
         airborne = estimate is not None and estimate.airborne
         flying = self.mode in PLANNING and (airborne or not self.vehicle.requires_takeoff)
         if flying and not self._was_flying:
@@ -353,6 +358,7 @@ class AgentNode:
         self._was_flying = flying
         rate = self.commands.current_rate(now_s) if flying else ZERO_RATE
         output = self.planner.tick(now_s, covariance, rate, active=flying)
+        self._note_own_limits()
         self._note_safety(output)
         reference_m = output.reference_m
         previous_m = self._previous_reference_m
@@ -461,17 +467,15 @@ class AgentNode:
             self._refused_seen = refused
             self._warn(f"operator messages refused: {dict(sorted(self.commands.refused.items()))}")
 
-    def _note_own_sigma(self, reported_m2: FloatArray) -> None:
-        """Warn once per kind of replaced own Σ (the counts are in telemetry `rejected`)."""
-        kinds = frozenset(self.planner.own_refused)
-        if kinds != self._own_sigma_kinds:
-            self._own_sigma_kinds = kinds
-            entries = np.asarray(reported_m2, dtype=np.float64).ravel().tolist()
-            LOG.warning("%s: vehicle covariance %s replaced by its cap", self.agent_id, entries)
-            self._warn(
-                f"vehicle covariance unusable ({', '.join(sorted(kinds))}): planning with the "
-                "cap, reported unhealthy"
-            )
+    def _note_own_limits(self) -> None:
+        """Warn the first time each of the planner's own-input caps acts (the counts are in
+        telemetry `rejected`)."""
+        new = set(self.planner.own_refused) - self._own_limits_seen
+        for kind in sorted(new):
+            text = OWN_LIMIT_WARNINGS.get(kind, kind)
+            LOG.warning("%s: %s", self.agent_id, text)
+            self._warn(text)
+        self._own_limits_seen |= new
 
     def _warn(self, text: str) -> None:
         self.warnings = [*self.warnings, text][-MAX_WARNINGS:]

@@ -432,7 +432,7 @@ def test_a_vehicle_covariance_that_says_nothing_is_capped_counted_and_reported(
     assert node.planner.own_refused == {reason: 12}
     tm = [t for t in swarm.telemetry if t.sender_id == "a"][-1]
     assert tm.rejected.get(reason, 0) > 0
-    assert any("vehicle covariance unusable" in w for w in tm.warnings), tm.warnings
+    assert any("vehicle covariance" in w and "cap" in w for w in tm.warnings), tm.warnings
     # the others have the healthy default and count nothing
     assert all(n.planner.own_refused == {} for n in swarm.nodes[1:])
     assert all(m.healthy for m in swarm.states if m.sender_id == "b")
