@@ -63,7 +63,6 @@ def floor_covariance(cov_m2: FloatArray, min_sigma_m: float) -> FloatArray:
     values, vectors = np.linalg.eigh(sym)
     values = np.maximum(values, floor_m2)
     out: FloatArray = (vectors * values) @ vectors.T
-    out = 0.5 * (out + out.T)
     if not (np.all(np.isfinite(out)) and np.linalg.eigvalsh(out)[0] >= 0.5 * floor_m2):
         out = float(values[-1]) * np.eye(2)
     return out
