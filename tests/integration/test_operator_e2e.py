@@ -516,7 +516,6 @@ def test_shape_change_is_applied_by_all_agents_at_the_same_instant(
     effective_s = command.effective_time_s
     assert effective_s is not None
 
-    started: dict[str, float] = {}
     for agent in AGENTS:
         i = AGENTS.index(agent)
         states = live.probe.states_of(agent)
@@ -538,7 +537,6 @@ def test_shape_change_is_applied_by_all_agents_at_the_same_instant(
         assert tick_s[k - 1] < effective_s + 0.02 and tick_s[k] >= effective_s - 0.02, (
             agent, tick_s[k - 1] - effective_s, tick_s[k] - effective_s
         )
-        started[agent] = tick_s[k]
     ys = [base_point(s)[1] for a in AGENTS if (s := live.probe.latest_state(a)) is not None]
     assert max(ys) - min(ys) < 1e-6, ys
     # None applied it late (on receipt, at an instant of its own): the lead covered delivery.
