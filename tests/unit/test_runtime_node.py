@@ -413,8 +413,8 @@ def test_a_vehicle_covariance_that_says_nothing_is_capped_counted_and_reported(
     covariance: FloatArray, reason: str
 ) -> None:
     """The vehicle's Σ enters at the node: one that is not a covariance (NaN, not positive
-    semi-definite) would drop the pairs' uncertainty term, one of 1e12 would make the drone an
-    obstacle of 3e6 m to itself. The node plans with the cap, broadcasts the cap (so its
+    semi-definite) would drop the pairs' uncertainty term, one of 1e12 would ask 3e6 m of
+    separation from every neighbour. The node plans with the cap, broadcasts the cap (so its
     neighbours avoid it as the same obstacle), says it is unhealthy, counts and warns."""
     swarm = Swarm(config(autostart=True), BadCovariance)
     bad = swarm.nodes[0].vehicle
