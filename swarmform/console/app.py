@@ -239,6 +239,8 @@ def run_console(
 
     clock = WallClock()
     status = SwarmStatus(settings.agent_ids)
+    if settings.slots is not None:
+        settings.slots.load_solver()  # not in the first shape command, whose lead it would eat
     try:
         bus = Bus(
             settings.network if bus_network is None else bus_network,
@@ -268,6 +270,7 @@ def run_console(
             initial_shape=settings.initial_shape,
             external_warnings=external_warnings,
             slots=settings.slots,
+            clock=clock,
         )
         end_s = None if console.duration_s is None else start_s + console.duration_s
 

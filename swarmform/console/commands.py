@@ -229,6 +229,13 @@ class SlotPlanner:
         planner.scale = (float(eta[1]), float(eta[2]))
         return planner
 
+    def load_solver(self) -> None:
+        """Load the assignment solver now (scipy.optimize: 0.3 s on an idle machine, over a
+        second on a loaded one) rather than in the first shape command, where it is taken from
+        the command's `shape_lead_s`. A live console calls it at start; a simulation on a
+        manual clock need not (planning takes none of its time)."""
+        assign_slots(self.base_m, self.base_m)
+
     def assignment(self, shape: str, scale: tuple[float, float] | None = None) -> tuple[int, ...]:
         """Slot assignment for a switch to ``shape`` at the formation scale ``scale`` (the
         swarm's consensus; the last known, or the configured one, when None)."""

@@ -62,11 +62,14 @@ class OperatorSession:
         initial_shape: str | None = None,
         external_warnings: Callable[[], list[str]] | None = None,
         slots: SlotPlanner | None = None,
+        clock: Clock | None = None,
     ) -> None:
         """`external_warnings`: lines the console's owner wants shown beside the swarm's own
         (the launcher reports children that exited), polled every tick. `slots`: the swarm's
         geometry, for the slot assignment every shape command carries (without it a shape
-        command has none, and agents refuse it)."""
+        command has none, and agents refuse it). `clock`: read again once a shape command's
+        slots are planned, so that its send and effective times are stamped when it is sent
+        (without it: the `now_s` the command was asked for)."""
         if (device is None) != (mapper is None):
             raise ValueError("a device needs a mapper and vice versa")
         self.config = config
@@ -86,6 +89,7 @@ class OperatorSession:
         self.last_command: str | None = None
         self.publish_errors = 0
         self.slots = slots
+        self._clock = clock
         self.shape_warnings: list[str] = []
         self._was_connected = True
         self._external_warnings = external_warnings
@@ -117,6 +121,9 @@ class OperatorSession:
             else:
                 assignment = self.slots.assignment(shape, self.status.mean_scale())
                 self.slots.commit(shape, assignment)
+                if self._clock is not None:
+                    # the planning took time: the lead counts from the send, not the request
+                    now_s = max(now_s, self._clock.now_s())
         msg = self.modes.issue(wire, now_s, shape, assignment)
         self._send(msg)
         self.last_command = f"{short_seq(msg.seq)} {wire}" + (f" {shape}" if shape else "")

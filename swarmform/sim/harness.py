@@ -132,6 +132,7 @@ class SimSwarm:
             ),
             initial_shape=config.swarm.shape,
             slots=SlotPlanner.from_config(config),
+            clock=clock,
         )
         # The console sees the agents' liveliness, not their telemetry (encoding and decoding
         # every telemetry message would cost the simulator speed for nothing it shows): it gets

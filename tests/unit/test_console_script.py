@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from swarmform.config.operator import OperatorConfig
+from swarmform.console.commands import SlotPlanner
 from swarmform.console.devices import JoystickDevice
 from swarmform.console.mapping import InputMapper, load_profile
 from swarmform.console.script import (
@@ -25,6 +26,7 @@ from swarmform.console.script import (
 )
 from swarmform.console.session import OperatorSession, run_loop, settle_loop
 from swarmform.console.status import SwarmStatus
+from swarmform.core import make_shape
 from swarmform.runtime.clock import ManualClock
 from swarmform.transport.messages import Message, ModeCommand, RateCommand
 from tests.builders import telemetry
@@ -243,3 +245,35 @@ def test_a_last_command_is_retried_after_the_duration_until_acknowledged(
         assert ended_s == pytest.approx(2.0 + give_up_s, abs=0.06)
     else:
         assert acks_at_s <= ended_s <= acks_at_s + 0.06
+
+
+class SlowPlanner(SlotPlanner):
+    """A slot planner that takes `planning_s` of the console's clock (the first assignment
+    used to load scipy.optimize: over a second on a loaded host)."""
+
+    def __init__(self, clock: ManualClock, planning_s: float) -> None:
+        super().__init__(4, 1.0, make_shape("grid", 4, 1.0))
+        self.clock = clock
+        self.planning_s = planning_s
+
+    def assignment(self, shape: str, scale: tuple[float, float] | None = None) -> tuple[int, ...]:
+        self.clock.advance(self.planning_s)
+        return super().assignment(shape, scale)
+
+
+def test_a_shape_command_is_stamped_when_it_is_sent_not_when_it_was_asked_for() -> None:
+    """CI caught every agent applying a console's first shape command late: it was stamped
+    (sent time, and effective time = sent + shape_lead_s) before its slots were planned, and
+    the planning (loading the solver) took longer than the 1 s lead. With the console's clock
+    the stamp is taken after the planning, so the whole lead is ahead of the agents."""
+    clock = ManualClock(10.0)
+    sent: list[Message] = []
+    session = _session(sent, slots=SlowPlanner(clock, 1.5), clock=clock)
+    msg = session.command("shape", clock.now_s(), shape="line")
+    assert msg.sent_time_s == pytest.approx(11.5) == clock.now_s()
+    assert msg.effective_time_s == pytest.approx(11.5 + OperatorConfig().shape_lead_s)
+    assert sent[-1] is msg
+    # without the clock, the time the command was asked for (the previous behaviour)
+    unclocked = _session([], slots=SlowPlanner(clock, 1.5))
+    asked_s = clock.now_s()
+    assert unclocked.command("shape", asked_s, shape="line").sent_time_s == asked_s
