@@ -19,7 +19,9 @@ are written by the worker, so give the workers a shared `--out` filesystem if yo
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from swarmform.config import ConfigError
@@ -85,15 +87,24 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(runs)} runs")
         return 0
     workers = args.workers or default_workers()
-    outcome = run_sweep(
-        runs,
-        out_dir,
-        executor="dask" if args.dask_scheduler else args.executor,
-        workers=workers,
-        resume=args.resume,
-        dask_scheduler=args.dask_scheduler,
-        progress=not args.quiet,
-    )
+    stop = threading.Event()
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.SIG_IGN:  # a background job's ignored Ctrl-C stays ignored
+        signal.signal(signal.SIGINT, lambda _signum, _frame: stop.set())
+    try:
+        outcome = run_sweep(
+            runs,
+            out_dir,
+            executor="dask" if args.dask_scheduler else args.executor,
+            workers=workers,
+            resume=args.resume,
+            dask_scheduler=args.dask_scheduler,
+            progress=not args.quiet,
+            stop=stop,
+        )
+    finally:
+        if previous is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, previous)
     files = write_sweep_outputs(
         outcome.rows, out_dir, experiment.spec.name, cell_configs(runs), outcome.pending
     )

@@ -26,6 +26,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable
@@ -298,6 +299,10 @@ def _make_executor(kind: ExecutorKind, workers: int, dask_scheduler: str | None)
     return _Pool(dex, close, close)
 
 
+STOP_POLL_S = 0.2
+"""How often the sweep's driver looks at its `stop` event while it waits for runs."""
+
+
 def run_sweep(
     runs: tuple[RunSpec, ...],
     out_root: Path,
@@ -308,6 +313,7 @@ def run_sweep(
     progress: bool = True,
     run_fn: RunFn = run_one,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> SweepOutcome:
     """Run every RunSpec (skipping finished ones with `resume`); rows in `runs` order.
 
@@ -315,9 +321,11 @@ def run_sweep(
     fails every run in flight; each of those is then rerun alone in a fresh one-process pool,
     so only the run that really crashes is recorded as `crashed`.
 
-    Ctrl-C (KeyboardInterrupt in the driver) stops the workers and returns what finished,
-    with `interrupted` set: every finished run already has its `result.json`, so `--resume`
-    goes on from there.
+    `stop` set (the CLI sets it on Ctrl-C), or a KeyboardInterrupt in the driver, stops the
+    workers and returns what finished, with `interrupted` set: every finished run already has
+    its `result.json`, so `--resume` goes on from there. The event is the dependable way: a
+    KeyboardInterrupt raised inside the futures' lock handling can leave a broken lock behind
+    ("release unlocked lock", seen once in CI) instead of reaching this function.
     """
     from rich.progress import (
         BarColumn,
@@ -363,16 +371,22 @@ def run_sweep(
             pool = _make_executor(executor, workers, dask_scheduler)
             broken: list[RunSpec] = []
             futures = {pool.executor.submit(run_fn, run, str(out_root)): run for run in todo}
-            for future in cf.as_completed(futures):
-                run = futures[future]
-                try:
-                    row = future.result()
-                except BrokenProcessPool:
-                    broken.append(run)
-                    continue
-                except Exception as exc:  # the executor itself failed (e.g. Dask worker lost)
-                    row = _failed_row(run, f"{type(exc).__name__}: {exc}", out_root)
-                finish(run, row)
+            waiting = set(futures)
+            order = {future: k for k, future in enumerate(futures)}  # ties: in `runs` order
+            while waiting:
+                if stop is not None and stop.is_set():
+                    raise KeyboardInterrupt  # the Ctrl-C the event stands for
+                done, waiting = cf.wait(waiting, STOP_POLL_S, cf.FIRST_COMPLETED)
+                for future in sorted(done, key=order.__getitem__):
+                    run = futures[future]
+                    try:
+                        row = future.result()
+                    except BrokenProcessPool:
+                        broken.append(run)
+                        continue
+                    except Exception as exc:  # the executor itself failed (Dask worker lost)
+                        row = _failed_row(run, f"{type(exc).__name__}: {exc}", out_root)
+                    finish(run, row)
             pool.close()
             pool = None
             if broken:
