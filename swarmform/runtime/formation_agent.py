@@ -108,6 +108,17 @@ def _lambda_max(covariance_m2: FloatArray) -> float:
     return core_chance.lambda_max_scalar(xx, 0.5 * (xy + yx), yy)
 
 
+def _onto_cap(xx: float, off: float, yy: float, var_m2: float, cap_m2: float) -> list[float]:
+    """``[[xx, off], [off, yy]]``, whose λ_max ``var_m2`` exceeds ``cap_m2``, scaled onto the
+    cap, as entries (xx, xy, yx, yy) (module doc, "Σ"). Each entry / λ_max is at most 1 in size:
+    no overflow and no underflow of a shrink factor; when λ_max itself overflowed (entries near
+    the float limit, which the codec accepts) only the size is known: ``cap_m2 I``."""
+    if not math.isfinite(var_m2):
+        return [cap_m2, 0.0, 0.0, cap_m2]
+    xy = off / var_m2 * cap_m2
+    return [xx / var_m2 * cap_m2, xy, xy, yy / var_m2 * cap_m2]
+
+
 def _entries(covariance_m2: FloatArray | Sequence[Sequence[float]]) -> list[float]:
     """A 2x2 covariance's entries (xx, xy, yx, yy) as floats, without building an array of
     a message's nested tuples (the receive path runs N - 1 times a tick)."""
@@ -436,8 +447,7 @@ class FormationAgent:
         var_m2 = core_chance.lambda_max_scalar(xx, 0.5 * (xy + yx), yy)
         if var_m2 > self._max_var_m2[j]:
             self._reject("sigma_cap")
-            shrink = self._max_var_m2[j] / var_m2
-            cov = [v * shrink for v in cov]
+            cov = _onto_cap(xx, 0.5 * (xy + yx), yy, var_m2, self._max_var_m2[j])
             healthy = False
         self._nb_eta[j] = e
         self._nb_eta_rate[j] = 0.0 if eta_rate is None else eta_rate
@@ -483,10 +493,7 @@ class FormationAgent:
         if var_m2 <= cap_m2:
             return np.asarray(cov, dtype=np.float64), True
         self.own_refused["own_sigma_cap"] = self.own_refused.get("own_sigma_cap", 0) + 1
-        if not math.isfinite(var_m2):  # entries near the float limit: only the size is known
-            return cap_m2 * np.eye(2), False
-        # each entry / λ_max is at most 1 in size: no overflow, and no underflow of a shrink
-        return np.array([[xx, off], [off, yy]]) / var_m2 * cap_m2, False
+        return np.array(_onto_cap(xx, off, yy, var_m2, cap_m2)).reshape(2, 2), False
 
     def on_liveliness(self, agent_id: str, alive: bool) -> None:
         j = self._index_of.get(agent_id)

@@ -233,6 +233,25 @@ def test_a_huge_covariance_makes_the_neighbour_an_obstacle_of_capped_size() -> N
     assert moved_m == pytest.approx(0.1, abs=0.01)
 
 
+def test_a_covariance_at_the_float_limit_is_capped_not_zeroed() -> None:
+    """(1e308, 0, 1e308) is codec-valid (finite, SPD) but its λ_max overflows: scaling it by
+    cap / λ_max made Σ = 0, an obstacle with no uncertainty at all. It is the obstacle of
+    capped size a Σ of 1e12 makes."""
+    outputs = []
+    for variance_m2 in (1e12, 1e308):
+        agent = _agent()
+        for seq, other in enumerate(("c", "d")):
+            _state(agent, ETA, seq + 1, 0.0, other=other)
+        assert _state(agent, ETA, 1, 0.0, cov=np.diag([variance_m2, variance_m2]))
+        assert agent.rejected == {"sigma_cap": 1}
+        out = agent.tick(0.1, SIGMA2, np.array([0.0, 0.0, 0.0, 0.0, 1.0]), active=True)
+        assert out.result is not None
+        outputs.append((out.reference_m, out.result.diagnostics.obstacle_clearance_m))
+    (ref_12, clearance_12), (ref_308, clearance_308) = outputs
+    assert clearance_308 == clearance_12
+    np.testing.assert_array_equal(ref_308, ref_12)
+
+
 def test_late_but_flowing_data_stay_in_consensus_stale_data_do_not() -> None:
     agent = _agent()
     # b's states arrive every 0.1 s, each 0.8 s old: a slow link, not a silent neighbour.
