@@ -365,6 +365,11 @@ def test_scripted_operator_rotates_and_scales_the_live_consensus(
 ROTATE_FOREVER = script_toml((0, 'command = "activate"'), (0.3, "rate = {phi = 0.2}"))
 
 
+def tick_of(state: AgentState) -> float:
+    """The tick a state was computed at (its send time when the sender does not say)."""
+    return state.tick_time_s if state.tick_time_s is not None else state.sent_time_s
+
+
 @pytest.mark.parametrize("failsafe", ["hold", "land"])
 def test_killed_operator_agents_hold_then_run_the_failsafe(
     swarm_factory: Callable[..., LiveSwarm], failsafe: str
@@ -427,9 +432,6 @@ def test_killed_operator_agents_hold_then_run_the_failsafe(
         return all(sum(m.mode == mode for m in live.probe.states_of(a)) >= 5 for a in AGENTS)
 
     assert wait_for(frozen_long_enough, 2.0)  # ≥ 5 ticks in the failsafe to compare
-
-    def tick_of(m: AgentState) -> float:
-        return m.tick_time_s if m.tick_time_s is not None else m.sent_time_s
 
     def first_tick_past(after: list[AgentState], k: int, threshold_s: float) -> bool:
         """State k is of the agent's first tick at or after the threshold window: its own
@@ -533,7 +535,7 @@ def test_shape_change_is_applied_by_all_agents_at_the_same_instant(
         # effective time on the operator clock + the minimum one-way delay, ~1 ms here), on the
         # agent's own tick record: a tick the host delays (a loaded CI machine) is late on the
         # wall clock for every agent alike, and is not what this test is about.
-        tick_s = [m.tick_time_s if m.tick_time_s is not None else m.sent_time_s for m in states]
+        tick_s = [tick_of(m) for m in states]
         assert tick_s[k - 1] < effective_s + 0.02 and tick_s[k] >= effective_s - 0.02, (
             agent, tick_s[k - 1] - effective_s, tick_s[k] - effective_s
         )
