@@ -266,6 +266,10 @@ def fly_swarm(
     }
     if homes_m is not None:
         report["join"] = join_check(out, config_path, MANOEUVRE_AT_S + delay_s - 0.3)
+    # whole, where a failed assertion's repr would be cut: which drone did not land, and
+    # through which modes (a rare PX4 failure in CI kept no more than that)
+    report["landed"] = landed
+    report["last_modes"] = modes
     print(f"\n== {autopilot} 4-drone SITL flight: {json.dumps(report)}")
     assert all(landed), modes
     assert m["truth_source"] == "estimate"  # positions came back from the autopilots
